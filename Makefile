@@ -1,0 +1,36 @@
+# Two commands do everything on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+RUN ?= runs
+
+.PHONY: setup demo test lint bench clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $@
+
+## demo: the paper's scenario in process, then the controller comparison.
+demo: setup
+	$(BIN)/fleet check configs/paper.toml
+	$(BIN)/fleet sim configs/paper.toml --out $(RUN)/paper-sim
+	$(BIN)/fleet compare configs/paper.toml --out $(RUN)/paper-compare
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+## test: lint, then the unit and integration suites (benchmarks are `make bench`).
+test: setup
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+bench: setup
+	$(BIN)/python -m pytest tests/bench -q -s -p no:cacheprovider
+
+clean:
+	rm -rf $(VENV) $(RUN) .pytest_cache .ruff_cache
