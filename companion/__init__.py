@@ -1,0 +1,1 @@
+"""quadfleet's onboard software: pure control math, configuration and the per-drone process."""
