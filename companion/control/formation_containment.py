@@ -1,0 +1,231 @@
+"""Formation tracking for leaders and collision-avoiding containment for followers.
+
+One class serves every runner: the in-process simulator controls the whole fleet with it, a
+companion controls one vehicle (``agents=[own index]``) from what it hears on the mesh. Both hand
+in a :class:`FleetState` of every vehicle in config order, so the math cannot differ.
+
+Leaders (control-math note):      xi''_cmd = xi''_d + lambda e' - u(sigma),  sigma = e' + lambda e
+Followers, expanded error:        e_ac = (I + L_N) e_c
+    xi''_cmd,i = xi''_dc,i + [lambda e'_ac,i - u_i - sum_j a_ij (xi''_dc,j - xi''_j)] / (1 + d_i)
+With avoidance off, e_ac = e_c and the division disappears (the paper's Figs. 8a/9a).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.config.schema import (
+    ControllerKind,
+    ControllerSection,
+    NeighbourFeedforward,
+)
+from companion.control.graph import InteractionGraph
+from companion.control.limits import CommandLimiter
+from companion.control.mission import Mission
+from companion.control.sliding import SlidingLaw, make_law
+
+
+def wrap(angle: np.ndarray) -> np.ndarray:
+    """Wrap radians to [-pi, pi) (cheap form for the control loop)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass
+class FleetState:
+    """What a controller knows about every vehicle, config order, world ENU.
+
+    ``acceleration`` holds the last command each vehicle broadcast ([ax, ay, az, yaw'']); it is
+    only read by followers when ``neighbour_feedforward = "broadcast"``.
+    """
+
+    position: np.ndarray
+    """(N, 3) m."""
+    velocity: np.ndarray
+    """(N, 3) m/s."""
+    yaw: np.ndarray
+    """(N,) rad."""
+    yaw_rate: np.ndarray
+    """(N,) rad/s."""
+    acceleration: np.ndarray
+    """(N, 4) broadcast commands."""
+
+    @classmethod
+    def zeros(cls, n: int) -> FleetState:
+        return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 4)))
+
+
+@dataclass
+class ControlOutput:
+    """The command for each controlled agent plus everything a recorder wants to keep."""
+
+    acceleration: np.ndarray
+    """(k, 3) world ENU acceleration setpoint (gravity excluded: zero means hover)."""
+    yaw_rate: np.ndarray
+    """(k,) yaw-rate setpoint, rad/s about up."""
+    command: np.ndarray
+    """(k, 4) saturated xi''_cmd [ax, ay, az, yaw'']."""
+    desired: np.ndarray
+    """(k, 4) desired state (xi_d for leaders, xi_dc for followers)."""
+    error: np.ndarray
+    """(k, 4) tracking error e (leaders) or containment error e_c (followers)."""
+    surface_error: np.ndarray
+    """(k, 4) the error inside sigma (e, or the expanded e_ac)."""
+    sigma: np.ndarray
+    """(k, 4) sliding variable."""
+    u: np.ndarray
+    """(k, 4) auxiliary input of the law."""
+    gains: np.ndarray
+    """(k, 4) adaptive gains after this step's update."""
+    saturated: np.ndarray
+    """(k, 4) bool: axis hit a limit (its gain was frozen)."""
+
+
+class FormationContainmentController:
+    """Computes commands for ``agents`` (config indices) from the whole fleet's state."""
+
+    def __init__(
+        self,
+        graph: InteractionGraph,
+        mission: Mission,
+        section: ControllerSection,
+        agents: Sequence[int] | None = None,
+        kind: ControllerKind | None = None,
+    ) -> None:
+        self.graph = graph
+        self.mission = mission
+        self.section = section
+        n_all = len(graph.ids)
+        self.agents = np.arange(n_all) if agents is None else np.asarray(agents, dtype=int)
+        if len(np.unique(self.agents)) != len(self.agents):
+            raise ValueError("agents must be distinct vehicle indices")
+        self.lam = np.asarray(section.sliding_lambda, dtype=float)
+        self.law: SlidingLaw = make_law(section, len(self.agents), kind)
+        self.limiter = CommandLimiter(section.limits, len(self.agents))
+
+        leaders = graph.leader_index
+        followers = graph.follower_index
+        leader_pos = {int(v): k for k, v in enumerate(leaders)}
+        follower_pos = {int(v): k for k, v in enumerate(followers)}
+        is_leader = graph.is_leader[self.agents]
+        # Rows of this controller's arrays, and where they sit in the leader / follower blocks.
+        self._leader_rows = np.flatnonzero(is_leader)
+        self._leader_slot = np.array(
+            [leader_pos[int(a)] for a in self.agents[is_leader]], dtype=int
+        )
+        self._follower_rows = np.flatnonzero(~is_leader)
+        self._follower_slot = np.array(
+            [follower_pos[int(a)] for a in self.agents[~is_leader]], dtype=int
+        )
+        self._leaders = leaders
+        self._followers = followers
+        self._w = graph.containment_weights
+        self._yaw_reference = np.argmax(self._w, axis=1) if self._w.size else np.zeros(0, int)
+        self._l_n = graph.l_n
+        ff = graph.adjacency[np.ix_(followers, followers)]
+        self._a_ff = ff[self._follower_slot]
+        self._expand = np.eye(len(followers)) + self._l_n  # I + L_N
+        self._scale = (1.0 + graph.degrees[followers])[self._follower_slot][:, None]
+        self._avoid = section.collision_avoidance
+        self._use_broadcast = section.neighbour_feedforward is NeighbourFeedforward.BROADCAST
+
+    @property
+    def gains(self) -> np.ndarray:
+        return self.law.gains
+
+    # -- the containment targets of every follower -------------------------------------------
+
+    def containment(self, state: FleetState):
+        """xi_dc, e_c and e_c' for every follower (n, 4), wrap-safe in yaw.
+
+        Headings are averaged about the follower's most-weighted leader,
+        psi_dc,i = psi_r + sum_j W_ij wrap(psi_j - psi_r) (rows of W sum to 1), so leaders on
+        either side of +-pi average to pi rather than 0, whatever the follower's own heading.
+        """
+        lead, fol, w = self._leaders, self._followers, self._w
+        desired = np.empty((len(fol), 4))
+        desired[:, :3] = w @ state.position[lead]
+        yaw_lead = state.yaw[lead]
+        yaw_ref = yaw_lead[self._yaw_reference]
+        spread = wrap(yaw_lead[None, :] - yaw_ref[:, None])
+        desired[:, 3] = wrap(yaw_ref + (w * spread).sum(axis=1))
+        e = np.empty((len(fol), 4))
+        e[:, :3] = desired[:, :3] - state.position[fol]
+        e[:, 3] = wrap(desired[:, 3] - state.yaw[fol])
+        e_dot = np.empty((len(fol), 4))
+        e_dot[:, :3] = w @ state.velocity[lead] - state.velocity[fol]
+        e_dot[:, 3] = w @ state.yaw_rate[lead] - state.yaw_rate[fol]
+        return desired, e, e_dot
+
+    # -- one control step --------------------------------------------------------------------
+
+    def step(self, t: float, state: FleetState, dt: float) -> ControlOutput:
+        k = len(self.agents)
+        lam = self.lam
+        desired = np.zeros((k, 4))
+        error = np.zeros((k, 4))
+        surface = np.zeros((k, 4))
+        surface_dot = np.zeros((k, 4))
+        feedforward = np.zeros((k, 4))
+
+        lr = self._leader_rows
+        if len(lr):
+            ref = self.mission.leader_references(t)
+            who = self._leaders[self._leader_slot]
+            e = np.empty((len(lr), 4))
+            e[:, :3] = ref.position[self._leader_slot, :3] - state.position[who]
+            e[:, 3] = wrap(ref.position[self._leader_slot, 3] - state.yaw[who])
+            e_dot = np.empty((len(lr), 4))
+            e_dot[:, :3] = ref.velocity[self._leader_slot, :3] - state.velocity[who]
+            e_dot[:, 3] = ref.velocity[self._leader_slot, 3] - state.yaw_rate[who]
+            desired[lr] = ref.position[self._leader_slot]
+            error[lr] = e
+            surface[lr] = e
+            surface_dot[lr] = e_dot
+            feedforward[lr] = ref.acceleration[self._leader_slot]
+
+        fr = self._follower_rows
+        neighbour_term = None
+        if len(fr):
+            xi_dc, e_c, e_c_dot = self.containment(state)
+            slot = self._follower_slot
+            desired[fr] = xi_dc[slot]
+            error[fr] = e_c[slot]
+            if self._avoid:
+                surface[fr] = self._expand[slot] @ e_c
+                surface_dot[fr] = self._expand[slot] @ e_c_dot
+            else:
+                surface[fr] = e_c[slot]
+                surface_dot[fr] = e_c_dot[slot]
+            if self._use_broadcast:
+                acc_dc = self._w @ state.acceleration[self._leaders]  # xi''_dc of every follower
+                feedforward[fr] = acc_dc[slot]
+                if self._avoid:
+                    neighbour_term = self._a_ff @ (acc_dc - state.acceleration[self._followers])
+
+        sigma = surface_dot + lam * surface
+        u = self.law.output(sigma)
+        command = feedforward + lam * surface_dot - u
+        if len(fr) and self._avoid:
+            correction = lam * surface_dot[fr] - u[fr]
+            if neighbour_term is not None:
+                correction = correction - neighbour_term
+            command[fr] = feedforward[fr] + correction / self._scale
+
+        measured_yaw_rate = state.yaw_rate[self.agents]
+        command, yaw_rate, saturated = self.limiter.apply(command, measured_yaw_rate, dt)
+        self.law.update(sigma, dt, saturated)
+        return ControlOutput(
+            acceleration=command[:, :3],
+            yaw_rate=yaw_rate,
+            command=command,
+            desired=desired,
+            error=error,
+            surface_error=surface,
+            sigma=sigma,
+            u=u,
+            gains=self.law.gains.copy(),
+            saturated=saturated,
+        )
