@@ -126,7 +126,11 @@ class FormationContainmentController:
         self._l_n = graph.l_n
         ff = graph.adjacency[np.ix_(followers, followers)]
         self._a_ff = ff[self._follower_slot]
-        self._expand = np.eye(len(followers)) + self._l_n  # I + L_N
+        expand = np.eye(len(followers)) + self._l_n  # I + L_N
+        self._surface_map = (expand if section.collision_avoidance else np.eye(len(followers)))[
+            self._follower_slot
+        ]
+        self._leader_agents = leaders[self._leader_slot]
         self._scale = (1.0 + graph.degrees[followers])[self._follower_slot][:, None]
         self._avoid = section.collision_avoidance
         self._use_broadcast = section.neighbour_feedforward is NeighbourFeedforward.BROADCAST
@@ -137,85 +141,71 @@ class FormationContainmentController:
 
     # -- the containment targets of every follower -------------------------------------------
 
-    def containment(self, state: FleetState):
-        """xi_dc, e_c and e_c' for every follower (n, 4), wrap-safe in yaw.
+    def containment(self, xi: np.ndarray, xi_dot: np.ndarray):
+        """xi_dc, e_c and e_c' for every follower (n, 4), from every vehicle's xi and xi'.
 
         Headings are averaged about the follower's most-weighted leader,
         psi_dc,i = psi_r + sum_j W_ij wrap(psi_j - psi_r) (rows of W sum to 1), so leaders on
         either side of +-pi average to pi rather than 0, whatever the follower's own heading.
         """
         lead, fol, w = self._leaders, self._followers, self._w
-        desired = np.empty((len(fol), 4))
-        desired[:, :3] = w @ state.position[lead]
-        yaw_lead = state.yaw[lead]
+        desired = w @ xi[lead]
+        yaw_lead = xi[lead, 3]
         yaw_ref = yaw_lead[self._yaw_reference]
         spread = wrap(yaw_lead[None, :] - yaw_ref[:, None])
         desired[:, 3] = wrap(yaw_ref + (w * spread).sum(axis=1))
-        e = np.empty((len(fol), 4))
-        e[:, :3] = desired[:, :3] - state.position[fol]
-        e[:, 3] = wrap(desired[:, 3] - state.yaw[fol])
-        e_dot = np.empty((len(fol), 4))
-        e_dot[:, :3] = w @ state.velocity[lead] - state.velocity[fol]
-        e_dot[:, 3] = w @ state.yaw_rate[lead] - state.yaw_rate[fol]
+        e = desired - xi[fol]
+        e[:, 3] = wrap(e[:, 3])
+        e_dot = w @ xi_dot[lead] - xi_dot[fol]
         return desired, e, e_dot
 
     # -- one control step --------------------------------------------------------------------
 
     def step(self, t: float, state: FleetState, dt: float) -> ControlOutput:
-        k = len(self.agents)
-        lam = self.lam
-        desired = np.zeros((k, 4))
-        error = np.zeros((k, 4))
-        surface = np.zeros((k, 4))
-        surface_dot = np.zeros((k, 4))
-        feedforward = np.zeros((k, 4))
+        n = len(state.yaw)
+        xi = np.empty((n, 4))
+        xi[:, :3] = state.position
+        xi[:, 3] = state.yaw
+        xi_dot = np.empty((n, 4))
+        xi_dot[:, :3] = state.velocity
+        xi_dot[:, 3] = state.yaw_rate
+        desired, error, surface, surface_dot, feedforward = np.zeros((5, len(self.agents), 4))
 
         lr = self._leader_rows
         if len(lr):
             ref = self.mission.leader_references(t)
-            who = self._leaders[self._leader_slot]
-            e = np.empty((len(lr), 4))
-            e[:, :3] = ref.position[self._leader_slot, :3] - state.position[who]
-            e[:, 3] = wrap(ref.position[self._leader_slot, 3] - state.yaw[who])
-            e_dot = np.empty((len(lr), 4))
-            e_dot[:, :3] = ref.velocity[self._leader_slot, :3] - state.velocity[who]
-            e_dot[:, 3] = ref.velocity[self._leader_slot, 3] - state.yaw_rate[who]
-            desired[lr] = ref.position[self._leader_slot]
+            slot, who = self._leader_slot, self._leader_agents
+            e = ref.position[slot] - xi[who]
+            e[:, 3] = wrap(e[:, 3])
+            desired[lr] = ref.position[slot]
             error[lr] = e
             surface[lr] = e
-            surface_dot[lr] = e_dot
-            feedforward[lr] = ref.acceleration[self._leader_slot]
+            surface_dot[lr] = ref.velocity[slot] - xi_dot[who]
+            feedforward[lr] = ref.acceleration[slot]
 
         fr = self._follower_rows
-        neighbour_term = None
         if len(fr):
-            xi_dc, e_c, e_c_dot = self.containment(state)
+            xi_dc, e_c, e_c_dot = self.containment(xi, xi_dot)
             slot = self._follower_slot
             desired[fr] = xi_dc[slot]
             error[fr] = e_c[slot]
-            if self._avoid:
-                surface[fr] = self._expand[slot] @ e_c
-                surface_dot[fr] = self._expand[slot] @ e_c_dot
-            else:
-                surface[fr] = e_c[slot]
-                surface_dot[fr] = e_c_dot[slot]
+            surface[fr] = self._surface_map @ e_c  # (I + L_N) rows, or identity rows
+            surface_dot[fr] = self._surface_map @ e_c_dot
             if self._use_broadcast:
                 acc_dc = self._w @ state.acceleration[self._leaders]  # xi''_dc of every follower
                 feedforward[fr] = acc_dc[slot]
-                if self._avoid:
-                    neighbour_term = self._a_ff @ (acc_dc - state.acceleration[self._followers])
 
+        lam = self.lam
         sigma = surface_dot + lam * surface
         u = self.law.output(sigma)
         command = feedforward + lam * surface_dot - u
         if len(fr) and self._avoid:
             correction = lam * surface_dot[fr] - u[fr]
-            if neighbour_term is not None:
-                correction = correction - neighbour_term
+            if self._use_broadcast:
+                correction -= self._a_ff @ (acc_dc - state.acceleration[self._followers])
             command[fr] = feedforward[fr] + correction / self._scale
 
-        measured_yaw_rate = state.yaw_rate[self.agents]
-        command, yaw_rate, saturated = self.limiter.apply(command, measured_yaw_rate, dt)
+        command, yaw_rate, saturated = self.limiter.apply(command, state.yaw_rate[self.agents], dt)
         self.law.update(sigma, dt, saturated)
         return ControlOutput(
             acceleration=command[:, :3],

@@ -45,10 +45,10 @@ class CommandLimiter:
         if over.any():
             out[over, :2] *= (lim.max_acc_xy_m_s2 / horizontal[over])[:, None]
             saturated[over, :2] = True
-        az = np.clip(out[:, 2], -lim.max_acc_down_m_s2, lim.max_acc_up_m_s2)
+        az = np.minimum(np.maximum(out[:, 2], -lim.max_acc_down_m_s2), lim.max_acc_up_m_s2)
         saturated[:, 2] |= az != out[:, 2]
         out[:, 2] = az
-        yaw_acc = np.clip(out[:, 3], -lim.max_yaw_acc_rad_s2, lim.max_yaw_acc_rad_s2)
+        yaw_acc = np.minimum(np.maximum(out[:, 3], -lim.max_yaw_acc_rad_s2), lim.max_yaw_acc_rad_s2)
         saturated[:, 3] |= yaw_acc != out[:, 3]
         out[:, 3] = yaw_acc
 
@@ -56,7 +56,7 @@ class CommandLimiter:
         self._yaw_rate[start] = measured_yaw_rate[start]
         self._primed |= start
         rate = self._yaw_rate + dt * yaw_acc
-        clipped = np.clip(rate, -lim.max_yaw_rate_rad_s, lim.max_yaw_rate_rad_s)
+        clipped = np.minimum(np.maximum(rate, -lim.max_yaw_rate_rad_s), lim.max_yaw_rate_rad_s)
         saturated[:, 3] |= clipped != rate
         self._yaw_rate = np.where(np.isfinite(clipped), clipped, 0.0)
         return out, self._yaw_rate.copy(), saturated

@@ -6,7 +6,9 @@ shaped (agents, 4): one independent scalar law per axis x, y, z, yaw (diagonal g
 
 The split between :meth:`~SlidingLaw.output` and :meth:`~SlidingLaw.update` is for anti-windup:
 the caller first forms the command from the current gains, saturates it, and only then lets the
-gains integrate on the axes that were not saturated.
+gains integrate. On a saturated axis a gain (or integral) may shrink but not grow: freezing it
+outright, as the control-math note words it, can lock in a gain that keeps the command
+saturated (seen with ASMC, whose gain then never came back down).
 """
 
 from __future__ import annotations
@@ -33,8 +35,13 @@ class SlidingLaw(Protocol):
         ...
 
     def update(self, sigma: np.ndarray, dt: float, freeze: np.ndarray) -> None:
-        """Integrate internal states over dt, except where ``freeze`` (command saturated)."""
+        """Integrate internal states over dt; where ``freeze`` (saturated) only downwards."""
         ...
+
+
+def _finite_or_zero(x: np.ndarray) -> np.ndarray:
+    """A NaN sigma (a corrupt neighbour state) must never reach a gain: it stays where it was."""
+    return np.where(np.isfinite(x), x, 0.0)
 
 
 def signed_sqrt(x: np.ndarray) -> np.ndarray:
@@ -64,7 +71,8 @@ class Sgasmc:
     def update(self, sigma: np.ndarray, dt: float, freeze: np.ndarray) -> None:
         k = self.gains
         k_dot = self._sqrt_alpha * np.sqrt(np.abs(sigma)) - self._sqrt_beta * k * k
-        np.maximum(k + np.where(freeze, 0.0, dt * k_dot), 0.0, out=k)
+        k_dot = np.where(freeze, np.minimum(k_dot, 0.0), k_dot)
+        np.maximum(k + dt * _finite_or_zero(k_dot), 0.0, out=k)
 
 
 class Asmc:
@@ -87,7 +95,8 @@ class Asmc:
     def update(self, sigma: np.ndarray, dt: float, freeze: np.ndarray) -> None:
         mag = np.abs(sigma)
         k_dot = self._p.adaptation_rate * mag * np.sign(mag - self._p.epsilon)
-        np.maximum(self.gains + np.where(freeze, 0.0, dt * k_dot), self._p.k_min, out=self.gains)
+        k_dot = np.where(freeze, np.minimum(k_dot, 0.0), k_dot)
+        np.maximum(self.gains + dt * _finite_or_zero(k_dot), self._p.k_min, out=self.gains)
 
 
 class PidOnSurface:
@@ -114,7 +123,9 @@ class PidOnSurface:
 
     def update(self, sigma: np.ndarray, dt: float, freeze: np.ndarray) -> None:
         p = self._p
-        self._integral += np.where(freeze, 0.0, dt * sigma)
+        # Conditional integration: on a saturated axis only unwinding steps are taken.
+        winding = np.sign(sigma) == np.sign(self._integral)
+        self._integral += np.where(freeze & winding, 0.0, dt * _finite_or_zero(sigma))
         if p.ki > 0.0:
             bound = p.integral_limit / p.ki
             np.clip(self._integral, -bound, bound, out=self._integral)
@@ -123,7 +134,7 @@ class PidOnSurface:
             self._primed = True
         a = dt / (p.derivative_filter_s + dt)
         previous = self._filtered.copy()
-        self._filtered += a * (sigma - self._filtered)
+        self._filtered += a * _finite_or_zero(sigma - self._filtered)
         self._derivative = (self._filtered - previous) / dt
 
 

@@ -87,7 +87,24 @@ def test_sgasmc_law_matches_the_paper_equations():
     )
     law.update(sigma, 0.1, np.array([[False, True]]))
     k_dot = 2.0 * 0.7 - np.sqrt(0.125) * 1.5**2
-    np.testing.assert_allclose(law.gains, [[1.5 + 0.1 * k_dot, 1.5]])  # frozen where saturated
+    np.testing.assert_allclose(law.gains, [[1.5 + 0.1 * k_dot, 1.5]])  # growth frozen
+
+
+def test_a_saturated_gain_may_shrink_but_not_grow():
+    law = Sgasmc(SgasmcGains(alpha=4.0, beta=0.125, k0=4.0), (1, 2))
+    law.update(np.array([[0.0, 100.0]]), 0.1, np.array([[True, True]]))
+    assert law.gains[0, 0] < 4.0  # decay continues (no locked-in gain)
+    assert law.gains[0, 1] == 4.0  # growth blocked
+    asmc = Asmc(AsmcGains(k0=2.0), (1, 2))
+    asmc.update(np.array([[0.0, 5.0]]), 0.1, np.array([[True, True]]))
+    assert asmc.gains[0, 0] == 2.0  # |sigma| < eps: would shrink, but by 0 here
+    assert asmc.gains[0, 1] == 2.0
+    pid = PidOnSurface(PidGains(ki=1.0), (1, 1))
+    pid.update(np.array([[1.0]]), 0.1, np.array([[False]]))
+    pid.update(np.array([[1.0]]), 0.1, np.array([[True]]))  # winding further: refused
+    before = pid.output(np.zeros((1, 1)))
+    pid.update(np.array([[-1.0]]), 0.1, np.array([[True]]))  # unwinding: taken
+    assert abs(pid.output(np.zeros((1, 1)))[0, 0]) < abs(before[0, 0])
 
 
 def test_gain_never_goes_negative():

@@ -1,0 +1,192 @@
+"""``fleet``: check, simulate, compare and generate fleets.
+
+Errors are one line on stderr and a non-zero exit (2 for bad input), never a traceback: this
+command runs as a systemd pre-start check on drones and in scripts on laptops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from companion.config import ConfigError, load_fleet_config
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not usage + message
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="fleet", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    c = sub.add_parser("check", help="validate a fleet file and print graph, weights and ports")
+    c.add_argument("config", type=Path)
+
+    s = sub.add_parser("sim", help="run the mission in process and write a run directory")
+    s.add_argument("config", type=Path)
+    s.add_argument("--out", type=Path, required=True, help="run directory to write")
+    s.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
+    s.add_argument(
+        "--controller", choices=["sgasmc", "asmc", "pid"], help="override [controller] kind"
+    )
+    s.add_argument(
+        "--no-avoidance",
+        action="store_true",
+        help="plain containment error (collision_avoidance = false)",
+    )
+    s.add_argument("--duration", type=float, help="stop after this many seconds")
+
+    k = sub.add_parser("compare", help="PID vs ASMC vs SGASMC on one scenario and seed")
+    k.add_argument("config", type=Path)
+    k.add_argument("--out", type=Path, required=True)
+    k.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
+    k.add_argument("--duration", type=float, help="stop each run after this many seconds")
+
+    n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
+    n.add_argument("--leaders", type=int, required=True)
+    n.add_argument("--followers", type=int, required=True)
+    n.add_argument("--safety-distance", type=float, default=0.3)
+    n.add_argument("--duration", type=float, default=60.0)
+    n.add_argument("--out", type=Path, help="file to write (default: stdout)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _COMMANDS[args.command](args)
+    except ConfigError as exc:
+        print(f"fleet: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fleet: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"fleet: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+
+
+def _check(args) -> int:
+    from sitl_bridge.fleet.check import check_config
+
+    config = load_fleet_config(args.config)
+    _, lines = check_config(config)
+    print("\n".join(lines))
+    print(f"\n{args.config}: OK")
+    return 0
+
+
+def _load_for_run(args):
+    import dataclasses
+
+    from sitl_bridge.config import PlantKind
+    from sitl_bridge.fleet.check import check_config
+
+    config = load_fleet_config(args.config)
+    sim, _ = check_config(config)
+    if getattr(args, "plant", None):
+        sim = dataclasses.replace(
+            sim, sim=dataclasses.replace(sim.sim, plant=PlantKind(args.plant))
+        )
+    return config, sim
+
+
+def _sim(args) -> int:
+    from companion.config import ControllerKind
+    from sitl_bridge.fleet.progress import ProgressBar
+    from sitl_bridge.fleet.rundir import score, write_run
+    from sitl_bridge.fleet.sim import RunOptions, simulate
+
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration must be > 0, got {args.duration:g}")
+    config, sim = _load_for_run(args)
+    opts = RunOptions(
+        controller=ControllerKind(args.controller) if args.controller else None,
+        collision_avoidance=False if args.no_avoidance else None,
+        duration_s=args.duration,
+    )
+    bar = ProgressBar("fleet sim")
+    run = simulate(config, sim, opts, progress=bar)
+    bar.close()
+    metrics = score(run.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+    details = {
+        "sim_time_s": run.sim_time_s,
+        "wall_time_s": run.wall_time_s,
+        "real_time_factor": run.sim_time_s / max(run.wall_time_s, 1e-9),
+        "plant": run.plant.value,
+        "controller": run.controller.value,
+        "collision_avoidance": run.collision_avoidance,
+        "neighbour_feedforward": config.controller.neighbour_feedforward.value,
+        "vehicles": len(config.vehicles),
+        "wind_model": sim.wind.model.value,
+        "wind_seed": sim.wind.seed,
+    }
+    written = write_run(args.out, config, run.record, metrics, title="fleet sim", details=details)
+    _summary(written, args.out)
+    return 0 if written["collisions"] == 0 else 1
+
+
+def _summary(m: dict, out: Path) -> None:
+    keys = (
+        "min_separation_m",
+        "collisions",
+        "containment_error_rms_m",
+        "tracking_error_rms_m",
+        "iae",
+        "control_effort",
+        "hull_inside_fraction",
+        "real_time_factor",
+    )
+    print(json.dumps({k: m.get(k) for k in keys}, indent=1))
+    print(f"wrote {out}/ (states.csv, metrics.json, report.md, plots)")
+
+
+def _compare(args) -> int:
+    from sitl_bridge.fleet.compare import compare
+
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration must be > 0, got {args.duration:g}")
+    config, sim = _load_for_run(args)
+    result = compare(config, sim, args.out, duration_s=args.duration)
+    for name in ("pid", "asmc", "sgasmc"):
+        r = result[name]
+        print(
+            f"{name:>7}: iae {r['iae']:.3f}  control_effort {r['control_effort']:.1f}  "
+            f"error_rms {r['error_rms']:.4f}"
+        )
+    print(f"wrote {args.out}/ (comparison.json, report.md, comparison.png)")
+    return 0
+
+
+def _new(args) -> int:
+    from sitl_bridge.fleet.generator import generate
+
+    if args.leaders < 1 or args.followers < 0:
+        raise ConfigError("--leaders must be >= 1 and --followers >= 0")
+    if args.safety_distance <= 0 or args.duration <= 0:
+        raise ConfigError("--safety-distance and --duration must be > 0")
+    try:
+        text = generate(
+            args.leaders,
+            args.followers,
+            safety_distance_m=args.safety_distance,
+            duration_s=args.duration,
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if args.out:
+        args.out.write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+_COMMANDS = {"check": _check, "sim": _sim, "compare": _compare, "new": _new}
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,157 @@
+"""A run's recorded samples: fixed-size arrays filled in place, written out once at the end."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class FlightRecord:
+    """Samples of every vehicle at the record rate; arrays shaped (T, N, ...), config order."""
+
+    ids: tuple[str, ...]
+    roles: tuple[str, ...]
+    capacity: int
+    count: int = 0
+    t: np.ndarray = field(init=False)
+    position: np.ndarray = field(init=False)
+    velocity: np.ndarray = field(init=False)
+    yaw: np.ndarray = field(init=False)
+    yaw_rate: np.ndarray = field(init=False)
+    desired: np.ndarray = field(init=False)
+    """(T, N, 4) xi_d (leaders) or xi_dc (followers)."""
+    error: np.ndarray = field(init=False)
+    """(T, N, 4) tracking error (leaders) or containment error e_c (followers)."""
+    sigma: np.ndarray = field(init=False)
+    gains: np.ndarray = field(init=False)
+    command: np.ndarray = field(init=False)
+    """(T, N, 4) [ax, ay, az, yaw''] as sent."""
+    yaw_rate_command: np.ndarray = field(init=False)
+    saturated: np.ndarray = field(init=False)
+    wind: np.ndarray = field(init=False)
+    tilt: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        t, n = self.capacity, len(self.ids)
+        self.t = np.zeros(t)
+        self.position = np.zeros((t, n, 3))
+        self.velocity = np.zeros((t, n, 3))
+        self.yaw = np.zeros((t, n))
+        self.yaw_rate = np.zeros((t, n))
+        self.desired = np.zeros((t, n, 4))
+        self.error = np.zeros((t, n, 4))
+        self.sigma = np.zeros((t, n, 4))
+        self.gains = np.zeros((t, n, 4))
+        self.command = np.zeros((t, n, 4))
+        self.yaw_rate_command = np.zeros((t, n))
+        self.saturated = np.zeros((t, n), dtype=bool)
+        self.wind = np.zeros((t, n, 3))
+        self.tilt = np.zeros((t, n))
+
+    def trimmed(self) -> FlightRecord:
+        """A view holding only the filled samples."""
+        out = FlightRecord.__new__(FlightRecord)
+        out.ids, out.roles, out.capacity, out.count = self.ids, self.roles, self.count, self.count
+        for name in (
+            "t",
+            "position",
+            "velocity",
+            "yaw",
+            "yaw_rate",
+            "desired",
+            "error",
+            "sigma",
+            "gains",
+            "command",
+            "yaw_rate_command",
+            "saturated",
+            "wind",
+            "tilt",
+        ):
+            setattr(out, name, getattr(self, name)[: self.count])
+        return out
+
+    @property
+    def is_leader(self) -> np.ndarray:
+        return np.array([r == "leader" for r in self.roles])
+
+    def write_csv(self, path: Path) -> None:
+        """``states.csv``: long format, one row per vehicle per sample (architecture contract)."""
+        header = [
+            "t",
+            "vehicle",
+            "x",
+            "y",
+            "z",
+            "yaw",
+            "vx",
+            "vy",
+            "vz",
+            "role",
+            "x_des",
+            "y_des",
+            "z_des",
+            "yaw_des",
+            "error_m",
+            "ax_cmd",
+            "ay_cmd",
+            "az_cmd",
+            "yaw_rate_cmd",
+            "k_x",
+            "k_y",
+            "k_z",
+            "k_yaw",
+            "sigma_x",
+            "sigma_y",
+            "sigma_z",
+            "sigma_yaw",
+            "saturated",
+            "wind_x",
+            "wind_y",
+            "wind_z",
+            "tilt",
+        ]
+        n = len(self.ids)
+        rec = self.trimmed()
+        error_norm = np.linalg.norm(rec.error[..., :3], axis=-1)
+        numeric = np.concatenate(
+            [
+                rec.position,
+                rec.yaw[..., None],
+                rec.velocity,
+            ],
+            axis=-1,
+        )
+        tail = np.concatenate(
+            [
+                rec.desired,
+                error_norm[..., None],
+                rec.command[..., :3],
+                rec.yaw_rate_command[..., None],
+                rec.gains,
+                rec.sigma,
+            ],
+            axis=-1,
+        )
+        last = np.concatenate([rec.wind, rec.tilt[..., None]], axis=-1)
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(header)
+            for k in range(rec.count):
+                t = f"{rec.t[k]:.3f}"
+                for i in range(n):
+                    writer.writerow(
+                        [
+                            t,
+                            self.ids[i],
+                            *(f"{v:.5g}" for v in numeric[k, i]),
+                            self.roles[i],
+                            *(f"{v:.5g}" for v in tail[k, i]),
+                            int(rec.saturated[k, i]),
+                            *(f"{v:.4g}" for v in last[k, i]),
+                        ]
+                    )

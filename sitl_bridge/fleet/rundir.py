@@ -1,0 +1,111 @@
+"""Writes a run directory: ``states.csv``, ``metrics.json``, ``report.md`` and the plots.
+
+The same writer serves ``fleet sim`` and ``fleet sitl`` so their directories can be compared
+file by file.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from companion.config import FleetConfig
+from sitl_bridge.fleet import plots
+from sitl_bridge.fleet.metrics import compute_metrics
+from sitl_bridge.fleet.record import FlightRecord
+
+
+def score(record: FlightRecord, config: FleetConfig, settle_s: float, airborne_m: float) -> dict:
+    return compute_metrics(
+        record,
+        safety_distance_m=config.fleet.safety_distance_m,
+        settle_s=settle_s,
+        airborne_m=airborne_m,
+    )
+
+
+def write_run(
+    out: Path,
+    config: FleetConfig,
+    record: FlightRecord,
+    metrics: dict,
+    *,
+    title: str,
+    details: dict,
+) -> dict:
+    """Write everything; returns the JSON-able metrics as written."""
+    out.mkdir(parents=True, exist_ok=True)
+    record.write_csv(out / "states.csv")
+    series = metrics.pop("min_separation_series", None)
+    metrics = {**metrics, **details}
+    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+    figures = [
+        plots.trajectories_3d(record, out / "trajectories_3d.png"),
+        plots.trajectories_views(record, out / "trajectories_views.png"),
+        plots.convergence(record, out / "convergence.png", safety_m=config.fleet.safety_distance_m),
+        plots.error_norms(record, out / "errors.png"),
+        plots.control_norms(record, out / "control.png"),
+        plots.adaptive_gains(record, out / "gains.png"),
+        plots.wind_profile(record, out / "wind.png"),
+    ]
+    if series is not None:
+        figures.append(
+            plots.separation_plot(
+                record.t, series, config.fleet.safety_distance_m, out / "separation.png"
+            )
+        )
+    (out / "report.md").write_text(_report(config, metrics, figures, title))
+    return metrics
+
+
+def _report(config: FleetConfig, metrics: dict, figures: list[Path], title: str) -> str:
+    safety = config.fleet.safety_distance_m
+    ok = metrics["collisions"] == 0
+    lines = [
+        f"# {title}",
+        "",
+        f"Fleet `{config.fleet.name}` from `{config.source}`: {len(config.leaders)} leaders, "
+        f"{len(config.followers)} followers, controller `{metrics.get('controller')}`, "
+        f"collision avoidance {'on' if metrics.get('collision_avoidance') else 'off'}, "
+        f"plant `{metrics.get('plant')}`.",
+        "",
+        f"**Separation:** minimum {_fmt(metrics['min_separation_m'])} m "
+        f"({' and '.join(metrics['min_separation_pair'] or [])} at t = "
+        f"{_fmt(metrics['min_separation_t_s'])} s) against a safety distance of {safety:g} m: "
+        + ("no pair came closer." if ok else f"**{metrics['collisions']} pair-events below it.**"),
+        "",
+        "| metric | value |",
+        "| --- | --- |",
+    ]
+    for key, value in metrics.items():
+        if isinstance(value, float | int | str | bool) or value is None:
+            lines.append(f"| `{key}` | {_fmt(value)} |")
+    lines += ["", "Definitions are in `sitl_bridge/fleet/metrics.py`.", ""]
+    for fig in figures:
+        lines += [f"![{fig.stem}]({fig.name})", ""]
+    lines += [
+        f"Machine: {platform.node()} ({platform.machine()}, Python {platform.python_version()})",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "–" if v is None else str(v)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
