@@ -78,7 +78,7 @@ class SimulationConfig:
 
 
 def load_simulation_config(config: FleetConfig) -> SimulationConfig:
-    tables = config.simulation_tables
+    tables = config.subsystem_tables
     return SimulationConfig(
         _sim(TableReader(tables.get("sim", {}), "sim")),
         _wind(TableReader(tables.get("wind", {}), "wind")),

@@ -27,10 +27,9 @@ from companion.control import mission as m
 from companion.control.graph import InteractionGraph
 from companion.frames import GeodeticOrigin
 
-SIMULATION_SECTIONS = ("sim", "wind", "airframe")
-"""Top-level tables owned by the simulator; kept raw here and checked by sitl_bridge.config."""
-LATER_SECTIONS = ("mqtt", "safety", "link", "recorder", "sitl")
-"""Tables other parts of the system read (kept raw so this loader stays their single entry)."""
+SUBSYSTEM_SECTIONS = ("sim", "wind", "airframe", "sitl", "mqtt", "safety", "link", "recorder")
+"""Top-level tables owned by one subsystem each, kept raw here and validated by that subsystem's
+own parser (``sitl_bridge.config``, the mesh, the MQTT bus, ...); ``fleet check`` runs them all."""
 
 PX4_SITL_COMPANION_PORT = 14540
 
@@ -56,14 +55,16 @@ def load_fleet_config(path: str | Path) -> FleetConfig:
 
 def parse_fleet_config(data: dict[str, Any], source: Path | None = None) -> FleetConfig:
     root = TableReader(data, "")
+    extra: dict[str, Any] = {}
     fleet = _fleet(root.table("fleet", required=True))
     controller = _controller(root.table("controller"))
     mesh = _mesh(root.table("mesh"))
+    if root.has("mesh"):
+        extra["mesh"] = root.raw("mesh")
     vehicles = _vehicles(root.table_list("vehicles", required=True), mesh)
     leaders = [v.id for v in vehicles if v.role is Role.LEADER]
     mission = _mission(root.table("mission", required=True), leaders)
-    extra = {}
-    for name in (*SIMULATION_SECTIONS, *LATER_SECTIONS):
+    for name in SUBSYSTEM_SECTIONS:
         if root.has(name):
             raw = root.raw(name)
             if not isinstance(raw, dict):
@@ -171,26 +172,11 @@ def _controller(r: TableReader) -> ControllerSection:
 
 
 def _mesh(r: TableReader) -> MeshSection:
+    """Addresses only; the mesh validates its other keys (key file, timeouts) itself."""
     d = MeshSection()
-    mesh = MeshSection(
+    return MeshSection(
         r.string("host", d.host), r.integer("base_port", d.base_port, minimum=1024, maximum=65000)
     )
-    # Keys the mesh implementation reads itself stay allowed here.
-    for key in (
-        "key",
-        "key_file",
-        "timeout_s",
-        "window",
-        "max_age_s",
-        "multicast",
-        "delay_ms",
-        "jitter_ms",
-        "rate_hz",
-    ):
-        if r.has(key):
-            r.raw(key)
-    r.done()
-    return mesh
 
 
 def _vehicles(tables: list[TableReader], mesh: MeshSection) -> tuple[VehicleEntry, ...]:
@@ -215,7 +201,7 @@ def _vehicles(tables: list[TableReader], mesh: MeshSection) -> tuple[VehicleEntr
         url = r.string("mavlink", f"udpin:0.0.0.0:{PX4_SITL_COMPANION_PORT + index}")
         _check_mavlink_url(r, url)
         mesh_addr = _mesh_address(r, mesh, index)
-        for key in ("sitl", "mqtt"):  # per-vehicle overrides read by other parts
+        for key in ("sitl", "mqtt", "link"):  # per-vehicle tables read by other subsystems
             if r.has(key):
                 r.raw(key)
         r.done()

@@ -3,7 +3,8 @@
 One TOML file describes a whole fleet. Each companion reads the same file and picks its own
 vehicle out of it, which is what lets every follower compute every containment weight without
 talking to anyone. Sections only the simulator needs (``[sim]``, ``[wind]``, ``[airframe]``) are
-validated by :mod:`sitl_bridge.config` and kept here as raw tables.
+validated by :mod:`sitl_bridge.config`; subsystems (mesh, MQTT bus, safety filter) validate
+their own tables too. All are kept here raw.
 """
 
 from __future__ import annotations
@@ -186,8 +187,9 @@ class FleetConfig:
     mission: MissionSection
     vehicles: tuple[VehicleEntry, ...]
     """In file order (which fixes PX4 instance numbers and ports)."""
-    simulation_tables: Mapping[str, Any] = field(default_factory=dict)
-    """Raw ``[sim]``, ``[wind]`` and ``[airframe]`` tables, validated by ``sitl_bridge.config``."""
+    subsystem_tables: Mapping[str, Any] = field(default_factory=dict)
+    """Raw top-level tables each subsystem validates itself (``[sim]``, ``[wind]``, ``[mesh]``,
+    ``[mqtt]``, ...); see ``companion.config.loader.SUBSYSTEM_SECTIONS``."""
 
     def vehicle(self, vehicle_id: str) -> VehicleEntry:
         for v in self.vehicles:
