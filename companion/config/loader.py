@@ -218,17 +218,12 @@ def _vehicles(tables: list[TableReader], mesh: MeshSection) -> tuple[VehicleEntr
 
 
 def _check_mavlink_url(r: TableReader, url: str) -> None:
-    scheme, _, rest = url.partition(":")
-    if scheme in ("udpin", "udpout", "udp", "tcp", "tcpin"):
-        host, _, port = rest.rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            r.fail("mavlink", f"expected {scheme}:HOST:PORT, got {url!r}")
-    elif scheme == "serial":
-        dev, _, baud = rest.partition(":")
-        if not dev or (baud and not baud.isdigit()):
-            r.fail("mavlink", f"expected serial:/dev/ttyX[:BAUD], got {url!r}")
-    else:
-        r.fail("mavlink", f"unknown link {url!r} (udpin:, udpout:, tcp:, serial: are supported)")
+    from companion.link.url import LinkError, parse_link_url
+
+    try:
+        parse_link_url(url)
+    except LinkError as exc:
+        r.fail("mavlink", str(exc))
 
 
 def _mesh_address(r: TableReader, mesh: MeshSection, index: int) -> tuple[str, int]:

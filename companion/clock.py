@@ -1,0 +1,56 @@
+"""Mission time: the one clock every vehicle of a fleet must agree on.
+
+The mission (virtual leader, formations) is a function of mission time, and it is never sent
+over the radio: each companion evaluates it locally, so all of them must read the same clock.
+
+- In SITL (``--lockstep`` or the realtime bridge) the autopilots share the bridge's clock, so
+  mission time is autopilot time minus ``start_at_s`` — identical on every vehicle to the tick.
+- On real drones each PX4 boots at its own moment: the fleet starts from an operator ``start``
+  command carrying a wall-clock instant (``at_unix``), and mission time is NTP/GPS-synced wall
+  time since then.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+
+@dataclass
+class MissionClock:
+    """Converts the autopilot's ``time_boot_ms`` (or wall time) to mission seconds."""
+
+    lockstep: bool
+    """Simulated time: no extrapolation between ticks, ever."""
+    start_at_autopilot_s: float | None = None
+    """Mission 0 in autopilot seconds since boot (SITL, ``start = "autopilot_clock"``)."""
+    start_at_unix: float | None = None
+    """Mission 0 as wall-clock seconds (``start`` command with ``at_unix``)."""
+    start_at_monotonic: float | None = None
+    """Mission 0 as this process's monotonic time (``start = "immediate"`` or a bare command)."""
+
+    @property
+    def started(self) -> bool:
+        return any(
+            x is not None
+            for x in (self.start_at_autopilot_s, self.start_at_unix, self.start_at_monotonic)
+        )
+
+    def autopilot_now_s(self, time_boot_ms: int, received_monotonic: float) -> float:
+        """Autopilot time now; in real time, extrapolated from the last stamped message."""
+        t = time_boot_ms / 1000.0
+        if not self.lockstep:
+            t += max(0.0, time.monotonic() - received_monotonic)
+        return t
+
+    def mission_time(self, time_boot_ms: int, received_monotonic: float) -> float | None:
+        """Seconds since mission start (negative before it), or None if no start is set yet."""
+        if self.start_at_autopilot_s is not None:
+            return (
+                self.autopilot_now_s(time_boot_ms, received_monotonic) - self.start_at_autopilot_s
+            )
+        if self.start_at_unix is not None:
+            return time.time() - self.start_at_unix
+        if self.start_at_monotonic is not None:
+            return time.monotonic() - self.start_at_monotonic
+        return None

@@ -1,0 +1,409 @@
+"""PX4 on the other end of the link: its modes, its acks, its telemetry, in world ENU.
+
+Rules from a real PX4 (px4-facts): a mode change is confirmed from the HEARTBEAT, never from
+the COMMAND_ACK alone (PX4 acks DO_SET_MODE twice, ACCEPTED first, the verdict later);
+commands are retried 3 times with a 0.5 s ack timeout as MAVSDK does; INT32 parameters travel
+byte-wise in the float field.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import struct
+import time
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion import frames
+from companion.link.connection import MavlinkConnection
+from companion.link.url import LinkError
+
+
+class Px4Mode(Enum):
+    """PX4 main/sub modes as (main, sub) of custom_mode = main << 16 | sub << 24."""
+
+    MANUAL = (1, 0)
+    ALTCTL = (2, 0)
+    POSCTL = (3, 0)
+    READY = (4, 1)
+    TAKEOFF = (4, 2)
+    HOLD = (4, 3)
+    MISSION = (4, 4)
+    RTL = (4, 5)
+    LAND = (4, 6)
+    ACRO = (5, 0)
+    OFFBOARD = (6, 0)
+    STABILIZED = (7, 0)
+    UNKNOWN = (0, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @classmethod
+    def decode(cls, custom_mode: int) -> Px4Mode:
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        for mode in cls:
+            if mode.value == (main, sub if main == 4 else 0):
+                return mode
+        return cls.UNKNOWN
+
+
+# Acceleration + yaw rate (PX4 flies acceleration-only setpoints; position/velocity/yaw ignored).
+ACCELERATION_YAW_RATE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
+ACK_TIMEOUT_S = 0.5
+ACK_RETRIES = 3
+
+
+@dataclass(frozen=True)
+class OwnState:
+    """The vehicle's state from its autopilot, world ENU."""
+
+    time_boot_ms: int
+    """Autopilot time of the LOCAL_POSITION_NED it came from (simulated time in lockstep)."""
+    position: np.ndarray
+    velocity: np.ndarray
+    yaw: float
+    yaw_rate: float
+    received_monotonic: float
+    """time.monotonic() when it arrived (for latency and staleness)."""
+
+
+@dataclass
+class Telemetry:
+    """The latest of each message the companion uses, with arrival times."""
+
+    heartbeat: object | None = None
+    heartbeat_at: float = -math.inf
+    local_position: object | None = None
+    attitude: object | None = None
+    extended_state: object | None = None
+    sys_status: object | None = None
+    home: object | None = None
+
+    @property
+    def mode(self) -> Px4Mode:
+        return (
+            Px4Mode.UNKNOWN
+            if self.heartbeat is None
+            else Px4Mode.decode(self.heartbeat.custom_mode)
+        )
+
+    @property
+    def armed(self) -> bool:
+        return bool(
+            self.heartbeat and self.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        )
+
+    @property
+    def landed(self) -> bool:
+        if self.extended_state is None:
+            return True
+        return self.extended_state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+    @property
+    def system_status(self) -> int:
+        return -1 if self.heartbeat is None else self.heartbeat.system_status
+
+
+def yaw_rate_from_attitude(att) -> float:
+    """World yaw rate (ENU, about up) from ATTITUDE's body rates by the ZYX kinematics."""
+    cos_pitch = math.cos(att.pitch)
+    if abs(cos_pitch) < 1e-3:
+        return 0.0
+    ned = (att.pitchspeed * math.sin(att.roll) + att.yawspeed * math.cos(att.roll)) / cos_pitch
+    return -ned
+
+
+class Px4Autopilot:
+    """Talks to one PX4 over a :class:`MavlinkConnection`; run :meth:`receive` as a task."""
+
+    def __init__(self, link: MavlinkConnection, target_system: int) -> None:
+        self.link = link
+        self.target_system = target_system
+        self.target_component = 1
+        self.telemetry = Telemetry()
+        self.status_texts: list[str] = []
+        self._acks: dict[int, asyncio.Queue] = {}
+        self._params: dict[str, asyncio.Queue] = {}
+        self._state_changed = asyncio.Condition()
+        self._heartbeat_seen = asyncio.Event()
+        self._state: OwnState | None = None
+        self._yaw_rate_source = "attitude"
+
+    # -- receiving ---------------------------------------------------------------------------
+
+    async def receive(self) -> None:
+        """Consume the link forever, updating telemetry and waking waiters."""
+        async for msg in self.link.messages():
+            if msg.get_srcSystem() != self.target_system:
+                self.link.counters.foreign += 1
+                continue
+            await self._handle(msg)
+
+    async def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        t = self.telemetry
+        if kind == "HEARTBEAT":
+            if msg.get_srcComponent() != self.target_component:
+                return
+            t.heartbeat, t.heartbeat_at = msg, time.monotonic()
+            self._heartbeat_seen.set()
+        elif kind == "LOCAL_POSITION_NED":
+            t.local_position = msg
+            self._update_state(msg)
+            async with self._state_changed:
+                self._state_changed.notify_all()
+        elif kind == "ATTITUDE":
+            t.attitude = msg
+        elif kind == "EXTENDED_SYS_STATE":
+            t.extended_state = msg
+        elif kind == "SYS_STATUS":
+            t.sys_status = msg
+        elif kind == "HOME_POSITION":
+            t.home = msg
+        elif kind == "COMMAND_ACK":
+            queue = self._acks.get(msg.command)
+            if queue is not None:
+                queue.put_nowait(msg)
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+            queue = self._params.get(name)
+            if queue is not None:
+                queue.put_nowait(msg)
+        elif kind == "STATUSTEXT":
+            text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else ""
+            self.status_texts = [*self.status_texts[-49:], text]
+
+    def _update_state(self, lp) -> None:
+        values = (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz)
+        if not all(math.isfinite(v) for v in values):
+            return  # keep the last good state; staleness shows up in its age
+        att = self.telemetry.attitude
+        yaw = frames.yaw_ned_to_enu(att.yaw) if att is not None else 0.0
+        yaw_rate = yaw_rate_from_attitude(att) if att is not None else 0.0
+        self._state = OwnState(
+            time_boot_ms=int(lp.time_boot_ms),
+            position=frames.ned_to_enu(np.array(values[:3])),
+            velocity=frames.ned_to_enu(np.array(values[3:])),
+            yaw=float(yaw),
+            yaw_rate=float(yaw_rate),
+            received_monotonic=time.monotonic(),
+        )
+
+    @property
+    def state(self) -> OwnState | None:
+        return self._state
+
+    async def next_state(self, after_ms: int, timeout: float) -> OwnState | None:
+        """The first state newer than ``after_ms`` (the lockstep tick), or None on timeout."""
+
+        async def newer():
+            async with self._state_changed:
+                await self._state_changed.wait_for(
+                    lambda: self._state is not None and self._state.time_boot_ms > after_ms
+                )
+            return self._state
+
+        try:
+            return await asyncio.wait_for(newer(), timeout)
+        except TimeoutError:
+            return None
+
+    async def wait_heartbeat(self, timeout: float) -> None:
+        try:
+            await asyncio.wait_for(self._heartbeat_seen.wait(), timeout)
+        except TimeoutError:
+            raise LinkError(
+                f"{self.link.url}: no heartbeat from autopilot system "
+                f"{self.target_system} within {timeout:g} s"
+            ) from None
+
+    # -- sending -----------------------------------------------------------------------------
+
+    def heartbeat(self) -> None:
+        self.link.send(
+            self.link.codec.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+            )
+        )
+
+    def send_acceleration(
+        self, acc_enu: np.ndarray, yaw_rate_enu: float, time_boot_ms: int
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, acceleration + yaw rate, converted to NED here."""
+        a = frames.enu_to_ned(np.asarray(acc_enu, dtype=float))
+        r = float(frames.yaw_rate_enu_to_ned(yaw_rate_enu))
+        nan = float("nan")
+        self.link.send(
+            self.link.codec.set_position_target_local_ned_encode(
+                int(time_boot_ms) & 0xFFFFFFFF,
+                self.target_system,
+                self.target_component,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                ACCELERATION_YAW_RATE_MASK,
+                nan,
+                nan,
+                nan,
+                nan,
+                nan,
+                nan,
+                float(a[0]),
+                float(a[1]),
+                float(a[2]),
+                nan,
+                r,
+            )
+        )
+
+    async def command(
+        self,
+        command: int,
+        *params: float,
+        retries: int = ACK_RETRIES,
+        timeout: float = ACK_TIMEOUT_S,
+    ) -> int | None:
+        """COMMAND_LONG with MAVSDK's retry rule; returns the first ack's result or None."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        queue: asyncio.Queue = asyncio.Queue()
+        self._acks[command] = queue
+        try:
+            for attempt in range(retries):
+                self.link.send(
+                    self.link.codec.command_long_encode(
+                        self.target_system, self.target_component, command, attempt, *p
+                    )
+                )
+                try:
+                    ack = await asyncio.wait_for(queue.get(), timeout)
+                except TimeoutError:
+                    continue
+                if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                    ack = await asyncio.wait_for(queue.get(), 5.0)
+                return int(ack.result)
+            return None
+        finally:
+            self._acks.pop(command, None)
+
+    async def set_mode(self, mode: Px4Mode, timeout: float = 3.0) -> bool:
+        """Ask for a mode and confirm it from the heartbeat (the ack alone proves nothing)."""
+        main, sub = mode.value
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.telemetry.mode is mode:
+                return True
+            await self.command(
+                mavlink.MAV_CMD_DO_SET_MODE,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                main,
+                sub,
+                retries=1,
+            )
+            if await self._wait_for(
+                lambda: self.telemetry.mode is mode, min(1.2, max(0.0, deadline - time.monotonic()))
+            ):
+                return True
+        return self.telemetry.mode is mode
+
+    async def arm(self, timeout: float = 3.0) -> bool:
+        result = await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
+            return False
+        return await self._wait_for(lambda: self.telemetry.armed, timeout)
+
+    async def disarm(self, timeout: float = 3.0) -> bool:
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        return await self._wait_for(lambda: not self.telemetry.armed, timeout)
+
+    async def _wait_for(self, predicate, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() >= end:
+                return False
+            await asyncio.sleep(0.02)
+        return True
+
+    async def request_interval(self, message_id: int, rate_hz: float) -> int | None:
+        interval_us = -1 if rate_hz <= 0 else int(1e6 / rate_hz)
+        return await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, interval_us)
+
+    # -- parameters --------------------------------------------------------------------------
+
+    async def get_param(
+        self, name: str, timeout: float = ACK_TIMEOUT_S, retries: int = ACK_RETRIES
+    ) -> float | int | None:
+        queue = self._params.setdefault(name, asyncio.Queue())
+        try:
+            for _ in range(retries):
+                self.link.send(
+                    self.link.codec.param_request_read_encode(
+                        self.target_system, self.target_component, name.encode(), -1
+                    )
+                )
+                try:
+                    return _decode_param(await asyncio.wait_for(queue.get(), timeout))
+                except TimeoutError:
+                    continue
+            return None
+        finally:
+            self._params.pop(name, None)
+
+    async def set_param(
+        self,
+        name: str,
+        value: float | int,
+        timeout: float = ACK_TIMEOUT_S,
+        retries: int = ACK_RETRIES,
+    ) -> float | int | None:
+        """PARAM_SET (INT32 byte-wise as PX4 expects); returns the value PX4 echoes."""
+        if isinstance(value, int):
+            ptype = mavlink.MAV_PARAM_TYPE_INT32
+            encoded = struct.unpack("<f", struct.pack("<i", value))[0]
+        else:
+            ptype, encoded = mavlink.MAV_PARAM_TYPE_REAL32, float(value)
+        queue = self._params.setdefault(name, asyncio.Queue())
+        try:
+            for _ in range(retries):
+                self.link.send(
+                    self.link.codec.param_set_encode(
+                        self.target_system, self.target_component, name.encode(), encoded, ptype
+                    )
+                )
+                try:
+                    return _decode_param(await asyncio.wait_for(queue.get(), timeout))
+                except TimeoutError:
+                    continue
+            return None
+        finally:
+            self._params.pop(name, None)
+
+
+def _decode_param(msg) -> float | int:
+    if msg.param_type in (
+        mavlink.MAV_PARAM_TYPE_INT32,
+        mavlink.MAV_PARAM_TYPE_UINT32,
+        mavlink.MAV_PARAM_TYPE_INT16,
+        mavlink.MAV_PARAM_TYPE_UINT16,
+        mavlink.MAV_PARAM_TYPE_INT8,
+        mavlink.MAV_PARAM_TYPE_UINT8,
+    ):
+        return struct.unpack("<i", struct.pack("<f", msg.param_value))[0]
+    return float(msg.param_value)

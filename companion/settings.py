@@ -1,0 +1,127 @@
+"""``[link]``: how a companion treats its autopilot (start rule, failsafes, signing, timeouts).
+
+Parsed from the raw table the fleet loader keeps (``FleetConfig.subsystem_tables["link"]``) so a
+bad key is one line naming it, like every other section.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+
+from companion.config import FleetConfig, TableReader
+
+
+class StartRule(StrEnum):
+    AUTOPILOT_CLOCK = "autopilot_clock"
+    """Mission time 0 is autopilot time ``start_at_s``: in SITL every vehicle shares the bridge's
+    clock, so the whole fleet starts on the same tick."""
+    COMMAND = "command"
+    """Wait for an operator ``start`` command (MQTT); it may carry a wall-clock ``at_unix``."""
+    IMMEDIATE = "immediate"
+    """Start as soon as the vehicle is ready (bench tests of one vehicle)."""
+
+
+class AutopilotAction(StrEnum):
+    """What PX4 does when the companion's setpoints stop (COM_OBL_RC_ACT) or on shutdown."""
+
+    HOLD = "hold"
+    LAND = "land"
+    RETURN = "return"
+    POSITION = "position"
+
+
+# PX4's COM_OBL_RC_ACT enumeration.
+COM_OBL_RC_ACT = {
+    AutopilotAction.POSITION: 0,
+    AutopilotAction.RETURN: 3,
+    AutopilotAction.LAND: 4,
+    AutopilotAction.HOLD: 5,
+}
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    heartbeat_timeout_s: float = 15.0
+    """How long to wait for the autopilot's first heartbeat before giving up with an error."""
+    health_timeout_s: float = 30.0
+    """How long to wait for local position and pre-arm health."""
+    offboard_loss_action: AutopilotAction = AutopilotAction.HOLD
+    """Set as COM_OBL_RC_ACT before flight: a PX4 without RC otherwise flies Return straight
+    through the formation when this process dies. Hold (5) or land (4) keep it in place."""
+    offboard_loss_timeout_s: float | None = None
+    """COM_OF_LOSS_T to set (s); None leaves the autopilot's value (PX4 default 1.0 s)."""
+    on_shutdown: AutopilotAction = AutopilotAction.HOLD
+    """Mode to hand the vehicle to on SIGINT/SIGTERM before exiting."""
+    start: StartRule = StartRule.AUTOPILOT_CLOCK
+    """When mission time 0 is (see :class:`StartRule`)."""
+    start_at_s: float = 5.0
+    """Autopilot time (s since its boot) of mission time 0 under ``autopilot_clock``."""
+    arm_lead_s: float = 1.5
+    """Switch to OFFBOARD and arm this long before mission time 0."""
+    land_at_end: bool = True
+    """Hand the vehicle to PX4's LAND mode when the mission ends, then exit once disarmed."""
+    stream_rate_hz: float | None = None
+    """Rate to request LOCAL_POSITION_NED/ATTITUDE at; None = the control rate."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes) from ``signing_key`` (hex) or ``signing_key_file``."""
+
+
+def parse_link_section(config: FleetConfig) -> LinkSettings:
+    r = TableReader(config.subsystem_tables.get("link", {}), "link")
+    d = LinkSettings()
+    actions = [a.value for a in AutopilotAction]
+    settings = LinkSettings(
+        heartbeat_timeout_s=r.number("heartbeat_timeout_s", d.heartbeat_timeout_s, positive=True),
+        health_timeout_s=r.number("health_timeout_s", d.health_timeout_s, positive=True),
+        offboard_loss_action=AutopilotAction(
+            r.string("offboard_loss_action", d.offboard_loss_action.value, choices=actions)
+        ),
+        offboard_loss_timeout_s=r.number(
+            "offboard_loss_timeout_s", None, positive=True, maximum=60.0
+        ),
+        on_shutdown=AutopilotAction(
+            r.string("on_shutdown", d.on_shutdown.value, choices=["hold", "land"])
+        ),
+        start=StartRule(r.string("start", d.start.value, choices=[s.value for s in StartRule])),
+        start_at_s=r.number("start_at_s", d.start_at_s, non_negative=True),
+        arm_lead_s=r.number("arm_lead_s", d.arm_lead_s, positive=True, maximum=30.0),
+        land_at_end=r.boolean("land_at_end", d.land_at_end),
+        stream_rate_hz=r.number("stream_rate_hz", None, positive=True, maximum=500.0),
+        signing_key=_signing_key(r, config),
+    )
+    r.done()
+    return settings
+
+
+def _signing_key(r: TableReader, config: FleetConfig) -> bytes | None:
+    if r.has("signing_key") and r.has("signing_key_file"):
+        r.fail("signing_key", "give signing_key or signing_key_file, not both")
+    if r.has("signing_key"):
+        return _hex_key(r, "signing_key", r.string("signing_key"))
+    if not r.has("signing_key_file"):
+        return None
+    name = r.string("signing_key_file")
+    path = Path(name)
+    if not path.is_absolute() and config.source is not None:
+        path = config.source.parent / path
+    try:
+        mode = os.stat(path).st_mode
+        text = path.read_text().strip()
+    except OSError as exc:
+        r.fail("signing_key_file", f"cannot read {path} ({exc.strerror or exc})")
+    if mode & 0o004:
+        r.fail("signing_key_file", f"{path} is world-readable; chmod 600 it")
+    return _hex_key(r, "signing_key_file", text)
+
+
+def _hex_key(r: TableReader, key: str, text: str) -> bytes:
+    try:
+        value = bytes.fromhex(text)
+    except ValueError:
+        r.fail(key, "expected 64 hexadecimal digits (a 32-byte key)")
+    if len(value) != 32:
+        r.fail(key, f"expected a 32-byte key (64 hex digits), got {len(value)} bytes")
+    return value
