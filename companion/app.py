@@ -18,7 +18,7 @@ from pathlib import Path
 from companion.clock import MissionClock
 from companion.config import FleetConfig, build_graph, build_mission, load_fleet_config
 from companion.control.formation_containment import FormationContainmentController
-from companion.flight import FlightDirector, FlightError, FlightPhase
+from companion.flight import FlightDirector, FlightError, FlightPhase, TakeoverRefused
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Autopilot
 from companion.link.url import LinkError, parse_link_url
@@ -31,6 +31,8 @@ EXIT_OK = 0
 EXIT_FLIGHT = 1
 EXIT_USAGE = 2
 EXIT_LINK = 3
+EXIT_REFUSED = 4
+"""Refused to take over an armed vehicle; systemd must not restart (RestartPreventExitStatus)."""
 EXIT_INTERRUPTED = 130
 
 
@@ -115,6 +117,9 @@ class Companion:
                     result = EXIT_OK if flight.result() is FlightPhase.DONE else EXIT_FLIGHT
                 for task in (*tasks, stopped):
                     task.cancel()
+        except* TakeoverRefused as group:
+            log.error("%s", group.exceptions[0])
+            result = EXIT_REFUSED
         except* FlightError as group:
             log.error("%s", group.exceptions[0])
             result = EXIT_FLIGHT

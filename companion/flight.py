@@ -47,6 +47,10 @@ class FlightError(RuntimeError):
     """The sequence cannot go on (one line, for the operator)."""
 
 
+class TakeoverRefused(FlightError):
+    """The autopilot is already armed: a (re)started companion must not restart a mission."""
+
+
 class FlightDirector:
     """Runs the sequence against one PX4; ``phase`` is read by the control loop every tick."""
 
@@ -104,6 +108,10 @@ class FlightDirector:
         return await self._fly()
 
     async def _preflight(self) -> None:
+        if self.ap.telemetry.armed:
+            raise TakeoverRefused(
+                f"autopilot is armed in {self.ap.telemetry.mode.name}: not taking over a vehicle "
+                "already flying (its own failsafe keeps it); restart once it has landed")
         rate = self.settings.stream_rate_hz or self.control_rate_hz
         for msg_id, hz in (
             (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),

@@ -1,0 +1,390 @@
+"""The operator bus: telemetry out, commands in, over MQTT (aiomqtt); flight never waits on it.
+
+``async with OperatorBus(settings, fleet, "F1") as bus:`` returns at once and keeps a
+connection to the broker in a background task, reconnecting for ever with jittered exponential
+backoff. Nothing the caller does awaits the network:
+
+- :meth:`OperatorBus.publish_telemetry` validates and serialises now, then leaves the payload in
+  a keep-latest slot that the publisher task sends at most ``telemetry_hz`` times a second.
+  While disconnected only the newest telemetry is kept (older ones are counted as replaced).
+- Commands arrive validated through :meth:`OperatorBus.commands` (or
+  :meth:`OperatorBus.next_command_nowait`); anything malformed gets an error ack and never
+  reaches the caller. Acks wait in a small queue (newest 64 kept) until they can be sent.
+- The retained status topic says ``online`` while connected and carries the last will
+  ``offline`` if the process or its link dies; a clean exit publishes ``offline`` itself.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import aiomqtt
+
+from companion.bus.messages import (
+    MAX_TELEMETRY_BYTES,
+    Command,
+    CommandError,
+    TelemetryError,
+    Topics,
+    ack_payload,
+    dumps,
+    json_safe,
+    parse_command,
+    telemetry_body,
+)
+from companion.bus.settings import MqttSettings
+from companion.config import FleetConfig
+
+log = logging.getLogger(__name__)
+
+_ACK_BACKLOG = 64
+_STABLE_S = 10.0  # a connection that lasted this long resets the backoff
+_CLOSE_TIMEOUT_S = 2.0
+
+
+class Backoff:
+    """Delays before reconnecting: doubling from ``lo`` to ``hi``, each drawn in [d/2, d]."""
+
+    def __init__(self, lo: float, hi: float, rng: random.Random) -> None:
+        self.lo, self.hi, self._rng = lo, hi, rng
+        self.attempt = 0
+
+    def next(self) -> float:
+        d = min(self.hi, self.lo * 2.0 ** min(self.attempt, 60))
+        self.attempt += 1
+        return self._rng.uniform(d / 2.0, d)
+
+    def reset(self) -> None:
+        self.attempt = 0
+
+
+@dataclass(frozen=True)
+class BusStats:
+    """Counters since the bus started (for telemetry, logs and tests)."""
+
+    connected: bool
+    """Connected to the broker now."""
+    connects: int
+    """Successful connections (the first one included)."""
+    telemetry_published: int
+    """Telemetry messages handed to the broker."""
+    telemetry_replaced: int
+    """Telemetry overwritten in the keep-latest slot before it could be sent."""
+    telemetry_invalid: int
+    """publish_telemetry calls refused by the schema."""
+    commands_delivered: int
+    """Valid commands queued for the caller."""
+    commands_rejected: int
+    """Commands refused (malformed, unknown, retained, queue full)."""
+    acks_published: int
+    """Acks handed to the broker."""
+    acks_dropped: int
+    """Acks lost because the backlog overflowed while disconnected."""
+    last_error: str
+    """Last connection or validation problem, one line ("" if none)."""
+
+
+class OperatorBus:
+    """One vehicle's MQTT client; an async context manager owning the connection task."""
+
+    def __init__(
+        self,
+        settings: MqttSettings,
+        fleet: FleetConfig,
+        vehicle_id: str,
+        *,
+        auto_ack: bool = True,
+        command_queue: int = 16,
+        seed: int | None = None,
+    ) -> None:
+        """``auto_ack``: ack ``ok`` as soon as a valid command is queued. Pass False to ack
+        yourself with :meth:`ack` once the state machine has accepted or refused it."""
+        fleet.vehicle(vehicle_id)  # refuses an id that is not in the fleet
+        self.settings = settings
+        self.vehicle_id = vehicle_id
+        self.fleet_name = fleet.fleet.name
+        self.topics = Topics(fleet.fleet.name, vehicle_id)
+        self.client_id = settings.client_identifier(fleet.fleet.name, vehicle_id)
+        self._formations = tuple(f.name for f in fleet.mission.formations)
+        self._auto_ack = auto_ack
+        self._rng = random.Random(seed)
+        self._commands: asyncio.Queue[Command] = asyncio.Queue(command_queue)
+        self._acks: deque[bytes] = deque(maxlen=_ACK_BACKLOG)
+        self._telemetry: bytes | None = None
+        self._telemetry_seq = 0
+        self._status: dict[str, Any] = {}
+        self._status_dirty = True
+        self._wake = asyncio.Event()
+        self._client: aiomqtt.Client | None = None
+        self._tasks: asyncio.TaskGroup | None = None
+        self._supervisor: asyncio.Task[None] | None = None
+        self._connects = 0
+        self._telemetry_published = self._telemetry_replaced = self._telemetry_invalid = 0
+        self._delivered = self._rejected = self._acks_published = self._acks_dropped = 0
+        self._last_error = ""
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def __aenter__(self) -> OperatorBus:
+        self._tasks = asyncio.TaskGroup()
+        await self._tasks.__aenter__()
+        self._supervisor = self._tasks.create_task(
+            self._supervise(), name=f"mqtt-{self.vehicle_id}"
+        )
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        client = self._client
+        if client is not None:
+            with contextlib.suppress(Exception, TimeoutError):
+                async with asyncio.timeout(_CLOSE_TIMEOUT_S):
+                    await client.publish(
+                        self.topics.status,
+                        self._status_payload("offline", clean=True),
+                        qos=1,
+                        retain=True,
+                    )
+        if self._supervisor is not None:
+            # Cancelling lets aiomqtt send DISCONNECT (so the will is not published); a broker
+            # that no longer answers gets a second cancel rather than holding up shutdown.
+            self._supervisor.cancel()
+            done, _ = await asyncio.wait({self._supervisor}, timeout=_CLOSE_TIMEOUT_S)
+            if not done:
+                self._supervisor.cancel()
+        if self._tasks is not None:
+            tasks, self._tasks = self._tasks, None
+            await tasks.__aexit__(None, None, None)
+
+    @property
+    def connected(self) -> bool:
+        return self._client is not None
+
+    def stats(self) -> BusStats:
+        return BusStats(
+            self.connected,
+            self._connects,
+            self._telemetry_published,
+            self._telemetry_replaced,
+            self._telemetry_invalid,
+            self._delivered,
+            self._rejected,
+            self._acks_published,
+            self._acks_dropped,
+            self._last_error,
+        )
+
+    # -- the caller's side (none of these wait for the network) ------------------------------
+
+    async def publish_telemetry(self, data: Mapping[str, Any]) -> bool:
+        """Queue telemetry (keep-latest). False, counted and logged, if it breaks the schema."""
+        try:
+            body = telemetry_body(data)
+            self._telemetry_seq += 1
+            envelope = {
+                "vehicle": self.vehicle_id,
+                "fleet": self.fleet_name,
+                "seq": self._telemetry_seq,
+                "wall_time": time.time(),
+                **body,
+            }
+            payload = dumps(envelope)
+            if len(payload) > MAX_TELEMETRY_BYTES:
+                raise TelemetryError(f"telemetry: {len(payload)} bytes is over the limit")
+        except TelemetryError as exc:
+            self._telemetry_invalid += 1
+            if str(exc) != self._last_error:
+                log.warning("mqtt: telemetry refused: %s", exc)
+            self._last_error = str(exc)
+            return False
+        if self._telemetry is not None:
+            self._telemetry_replaced += 1
+        self._telemetry = payload
+        self._wake.set()
+        return True
+
+    async def set_status(self, **fields: Any) -> bool:
+        """Extra fields of the retained status (e.g. ``mode="hold"``), republished at once.
+
+        False (counted with the invalid telemetry) when a value is not JSON data."""
+        try:
+            clean = json_safe(fields, "status")
+        except TelemetryError as exc:
+            self._telemetry_invalid += 1
+            self._last_error = str(exc)
+            return False
+        self._status.update(clean)
+        self._status_dirty = True
+        self._wake.set()
+        return True
+
+    async def commands(self) -> AsyncIterator[Command]:
+        """Valid commands, in arrival order, for as long as the bus runs."""
+        while True:
+            yield await self._commands.get()
+
+    def next_command_nowait(self) -> Command | None:
+        """The oldest waiting command, or None (for a control loop that polls)."""
+        try:
+            return self._commands.get_nowait()
+        except asyncio.QueueEmpty:
+            return None
+
+    async def ack(self, command: Command, ok: bool, error: str | None = None) -> None:
+        """Answer a command (when ``auto_ack`` is off, or to report a later refusal)."""
+        self._queue_ack(ack_payload(self.vehicle_id, command.id, command.kind.value, ok, error))
+
+    # -- the connection ----------------------------------------------------------------------
+
+    def _make_client(self) -> aiomqtt.Client:
+        s = self.settings
+        tls = None
+        if s.tls:
+            tls = aiomqtt.TLSParameters(
+                ca_certs=str(s.ca_file) if s.ca_file else None,
+                certfile=str(s.cert_file) if s.cert_file else None,
+                keyfile=str(s.key_file) if s.key_file else None,
+            )
+        return aiomqtt.Client(
+            s.host,
+            s.port,
+            username=s.username,
+            password=s.password,
+            identifier=self.client_id,
+            will=aiomqtt.Will(
+                self.topics.status, self._status_payload("offline", clean=False), 1, True
+            ),
+            keepalive=s.keepalive_s,
+            timeout=float(min(10, s.keepalive_s)),
+            tls_params=tls,
+            logger=log,
+        )
+
+    async def _supervise(self) -> None:
+        loop = asyncio.get_running_loop()
+        backoff = Backoff(self.settings.reconnect_min_s, self.settings.reconnect_max_s, self._rng)
+        while True:
+            up_since: float | None = None
+            try:
+                async with self._make_client() as client:
+                    up_since = loop.time()
+                    self._connects += 1
+                    await client.subscribe(self.topics.fleet_command, qos=1)
+                    await client.subscribe(self.topics.command, qos=1)
+                    self._client = client
+                    self._status_dirty = True
+                    self._wake.set()
+                    log.info("mqtt: connected to %s:%d", self.settings.host, self.settings.port)
+                    async with asyncio.TaskGroup() as group:
+                        group.create_task(self._receive(client))
+                        group.create_task(self._publish(client))
+            except Exception as exc:  # MqttError, OSError, or a group of them: retry
+                message = _first_error(exc)
+                if message != self._last_error:
+                    log.warning("mqtt: %s; reconnecting with backoff", message)
+                self._last_error = message
+            finally:
+                self._client = None
+            if up_since is not None and loop.time() - up_since >= _STABLE_S:
+                backoff.reset()
+            await asyncio.sleep(backoff.next())
+
+    async def _receive(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            self._on_message(message)
+
+    def _on_message(self, message: aiomqtt.Message) -> None:
+        topic = message.topic.value
+        if topic not in (self.topics.command, self.topics.fleet_command):
+            return
+        payload = message.payload
+        if not isinstance(payload, bytes | bytearray):
+            payload = b"" if payload is None else str(payload).encode()
+        try:
+            if message.retain:
+                raise CommandError("retained commands are ignored (clear the retained message)")
+            command = parse_command(
+                bytes(payload),
+                formations=self._formations,
+                fleet_wide=topic == self.topics.fleet_command,
+                received_unix=time.time(),
+            )
+        except CommandError as exc:
+            self._rejected += 1
+            self._queue_ack(ack_payload(self.vehicle_id, exc.id, exc.command, False, str(exc)))
+            return
+        try:
+            self._commands.put_nowait(command)
+        except asyncio.QueueFull:
+            self._rejected += 1
+            self._queue_ack(
+                ack_payload(
+                    self.vehicle_id, command.id, command.kind.value, False, "busy: queue full"
+                )
+            )
+            return
+        self._delivered += 1
+        if self._auto_ack:
+            self._queue_ack(ack_payload(self.vehicle_id, command.id, command.kind.value, True))
+
+    def _queue_ack(self, payload: bytes) -> None:
+        if len(self._acks) == self._acks.maxlen:
+            self._acks_dropped += 1
+        self._acks.append(payload)
+        self._wake.set()
+
+    def _status_payload(self, status: str, **extra: Any) -> bytes:
+        body = {
+            "status": status,
+            "vehicle": self.vehicle_id,
+            "fleet": self.fleet_name,
+            "wall_time": time.time(),
+        }
+        if status == "online":
+            body.update(self._status)
+        body.update(extra)
+        return dumps(body)
+
+    async def _publish(self, client: aiomqtt.Client) -> None:
+        """Sends status, acks and (rate-limited) telemetry whenever there is something new."""
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.settings.telemetry_hz
+        next_telemetry = 0.0
+        while True:
+            timeout = None
+            if self._telemetry is not None:
+                timeout = max(0.0, next_telemetry - loop.time())
+            if timeout != 0.0:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(timeout):
+                        await self._wake.wait()
+            self._wake.clear()
+            if self._status_dirty:
+                self._status_dirty = False
+                await client.publish(
+                    self.topics.status, self._status_payload("online"), qos=1, retain=True
+                )
+            while self._acks:
+                await client.publish(self.topics.ack, self._acks[0], qos=1)
+                self._acks.popleft()
+                self._acks_published += 1
+            now = loop.time()
+            if self._telemetry is not None and now >= next_telemetry:
+                payload, self._telemetry = self._telemetry, None
+                await client.publish(self.topics.telemetry, payload, qos=self.settings.qos)
+                self._telemetry_published += 1
+                next_telemetry = now + period
+
+
+def _first_error(exc: BaseException) -> str:
+    while isinstance(exc, BaseExceptionGroup) and exc.exceptions:
+        exc = exc.exceptions[0]
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {text}"[:300]

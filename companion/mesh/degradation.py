@@ -1,0 +1,191 @@
+"""What a vehicle does when the mesh stops delivering a vehicle its control law depends on.
+
+Pure logic (no clock, no I/O): the control loop calls :meth:`DegradationPolicy.update` every
+step with the mission time and which vehicles' mesh states are usable, and acts on the
+returned decision. The policy, in full:
+
+- **Dependencies.** A leader's law uses only the mission (the virtual leader every vehicle
+  computes itself), so a leader depends on nobody and always flies NOMINAL. A follower's command
+  uses its graph neighbours and, through its containment point, every leader with a non-zero
+  containment weight for it or for one of its follower neighbours
+  (:func:`control_dependencies`).
+- **NOMINAL → HOLD.** As soon as any dependency is unusable (lost, or never heard), the follower
+  holds its *last safe desired state*: the desired state ``xi_dc`` of the last step at which all
+  its dependencies were usable (its own position if there never was one). Holding, not
+  extrapolating: a stale neighbour's state must not steer it.
+- **HOLD → LAND.** If every leader it depends on is unusable, it keeps holding for
+  ``hold_before_land_s`` (the leaders may come back) and then lands where it is. LAND is
+  final: it is not undone when the leaders return; an operator ``start`` (:meth:`reset`) is
+  needed.
+- **HOLD → NOMINAL.** When every dependency has been usable again for ``resume_after_s``
+  continuously, it resumes the control law (hysteresis against a flapping link).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from companion.config import FleetConfig, build_graph
+from companion.control.graph import InteractionGraph
+from companion.mesh.settings import MeshSettings
+
+_WEIGHT_EPS = 1e-12
+
+
+class DegradationAction(StrEnum):
+    NOMINAL = "nominal"
+    """Fly the control law."""
+    HOLD = "hold"
+    """Hold ``hold_target`` (position and yaw, zero velocity)."""
+    LAND = "land"
+    """Land in place; final until :meth:`DegradationPolicy.reset`."""
+
+
+@dataclass(frozen=True)
+class DegradationDecision:
+    """The policy's verdict for one control step."""
+
+    action: DegradationAction
+    """What to fly."""
+    reason: str
+    """One line for logs and telemetry ("" when nominal)."""
+    unusable: tuple[str, ...]
+    """Ids of the dependencies that are unusable now."""
+    hold_target: tuple[float, float, float, float] | None
+    """[x, y, z, yaw] to hold when not NOMINAL (last safe desired state); None if unknown."""
+    since: float | None
+    """Mission time the current HOLD/LAND began (None when NOMINAL)."""
+
+    @property
+    def degraded(self) -> bool:
+        return self.action is not DegradationAction.NOMINAL
+
+
+def control_dependencies(graph: InteractionGraph, index: int) -> frozenset[int]:
+    """Indices of the vehicles whose state enters vehicle ``index``'s command."""
+    if graph.is_leader[index]:
+        return frozenset()
+    followers = graph.follower_index.tolist()
+    leaders = graph.leader_index
+    w = graph.containment_weights
+    neighbours = set(np.flatnonzero(graph.adjacency[index]).tolist())
+    out = set(neighbours)
+    for f in {index} | (neighbours - set(leaders.tolist())):
+        row = w[followers.index(f)]
+        out.update(leaders[row > _WEIGHT_EPS].tolist())
+    out.discard(index)
+    return frozenset(out)
+
+
+class DegradationPolicy:
+    """The state machine above for one vehicle."""
+
+    def __init__(
+        self,
+        graph: InteractionGraph,
+        index: int,
+        *,
+        hold_before_land_s: float = 5.0,
+        resume_after_s: float = 0.5,
+    ) -> None:
+        self.ids = graph.ids
+        self.index = index
+        self.dependencies = tuple(sorted(control_dependencies(graph, index)))
+        self.leader_dependencies = tuple(d for d in self.dependencies if graph.is_leader[d])
+        self.hold_before_land_s = hold_before_land_s
+        self.resume_after_s = resume_after_s
+        self.reset()
+
+    @classmethod
+    def for_vehicle(
+        cls, config: FleetConfig, vehicle_id: str, settings: MeshSettings
+    ) -> DegradationPolicy:
+        return cls(
+            build_graph(config),
+            config.vehicle(vehicle_id).index,
+            hold_before_land_s=settings.hold_before_land_s,
+            resume_after_s=settings.resume_after_s,
+        )
+
+    def reset(self) -> None:
+        """Back to NOMINAL (after an operator restart); forgets the hold target."""
+        self._action = DegradationAction.NOMINAL
+        self._since: float | None = None
+        self._all_leaders_since: float | None = None
+        self._usable_since: float | None = None
+        self._safe: tuple[float, float, float, float] | None = None
+        self._reason = ""
+
+    def update(
+        self,
+        t: float,
+        usable: np.ndarray | Sequence[bool],
+        desired: Sequence[float] | None = None,
+        own: Sequence[float] | None = None,
+    ) -> DegradationDecision:
+        """One step: ``usable`` (N,) is the mesh snapshot's ``fresh`` mask.
+
+        ``desired`` is this step's desired state [x, y, z, yaw] from the control law (recorded as
+        the safe one while NOMINAL); ``own`` the vehicle's own [x, y, z, yaw], the hold target
+        when no safe desired state was ever recorded.
+        """
+        bad = tuple(self.ids[d] for d in self.dependencies if not usable[d])
+        all_leaders = bool(self.leader_dependencies) and all(
+            not usable[d] for d in self.leader_dependencies
+        )
+        if bad and self._safe is None and own is not None:
+            self._safe = _xi(own)
+        if self._action is DegradationAction.NOMINAL:
+            if not bad:
+                if desired is not None:
+                    self._safe = _xi(desired)
+                return self._decision(bad)
+            self._enter(DegradationAction.HOLD, t, f"holding: lost {', '.join(bad)}")
+        if self._action is DegradationAction.LAND:
+            return self._decision(bad)
+        # HOLD
+        if all_leaders:
+            if self._all_leaders_since is None:
+                self._all_leaders_since = t
+            if t - self._all_leaders_since >= self.hold_before_land_s:
+                self._enter(
+                    DegradationAction.LAND,
+                    t,
+                    f"landing: every leader lost for {t - self._all_leaders_since:.3g} s",
+                )
+                return self._decision(bad)
+        else:
+            self._all_leaders_since = None
+        if bad:
+            self._usable_since = None
+            self._reason = f"holding: lost {', '.join(bad)}"
+        else:
+            if self._usable_since is None:
+                self._usable_since = t
+            if t - self._usable_since >= self.resume_after_s:
+                self._action, self._since, self._reason = DegradationAction.NOMINAL, None, ""
+                self._usable_since = None
+                if desired is not None:
+                    self._safe = _xi(desired)
+                return self._decision(bad)
+            self._reason = "holding: dependencies back, resuming soon"
+        return self._decision(bad)
+
+    def _enter(self, action: DegradationAction, t: float, reason: str) -> None:
+        self._action, self._since, self._reason = action, t, reason
+        self._usable_since = None
+
+    def _decision(self, bad: tuple[str, ...]) -> DegradationDecision:
+        nominal = self._action is DegradationAction.NOMINAL
+        return DegradationDecision(
+            self._action, self._reason, bad, None if nominal else self._safe, self._since
+        )
+
+
+def _xi(values: Sequence[float]) -> tuple[float, float, float, float]:
+    x, y, z, yaw = (float(v) for v in values[:4])
+    return (x, y, z, yaw)
