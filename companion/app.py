@@ -1,9 +1,11 @@
-"""One drone's companion process: link, control loop, flight sequence, under one TaskGroup.
+"""One drone's companion process: link, mesh, control loop, flight sequence, recorder, bus.
 
-Everything runs in one asyncio loop: receiving MAVLink, a 1 Hz heartbeat, the control loop and
-the flight director. The director finishing (mission done) or failing ends the group; any task
-failing cancels the rest. SIGINT/SIGTERM hand the vehicle to the configured autopilot mode
-(hold or land) before the process exits.
+Everything runs in one asyncio loop under one TaskGroup: receiving MAVLink, a 1 Hz heartbeat,
+the control loop, the flight director and, when ``[mqtt]`` is configured, telemetry and operator
+commands. The director finishing (mission done) or failing ends the group; any task failing
+cancels the rest. SIGINT/SIGTERM hand the vehicle to the configured autopilot mode (hold or
+land) before the process exits. Flight never depends on the broker: the bus reconnects in the
+background and a missing broker only costs telemetry.
 """
 
 from __future__ import annotations
@@ -11,19 +13,38 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.bus import OperatorBus, parse_mqtt_section
+from companion.bus.messages import Command, CommandKind
 from companion.clock import MissionClock
-from companion.config import FleetConfig, build_graph, build_mission, load_fleet_config
+from companion.config import (
+    ConfigError,
+    FleetConfig,
+    Role,
+    build_graph,
+    build_mission,
+    load_fleet_config,
+)
 from companion.control.formation_containment import FormationContainmentController
 from companion.flight import FlightDirector, FlightError, FlightPhase, TakeoverRefused
+from companion.frames import LocalFrame
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Autopilot
 from companion.link.url import LinkError, parse_link_url
 from companion.loop import ControlLoop
-from companion.settings import LinkSettings, parse_link_section
+from companion.mesh import DegradationPolicy, MeshNode
+from companion.mesh.settings import MeshSettings, parse_mesh_section
+from companion.recorder import FlightRecorder, parse_recorder_section
+from companion.settings import (
+    AutopilotAction,
+    LinkSettings,
+    LocalFrameRule,
+    parse_link_section,
+)
 
 log = logging.getLogger("companion")
 
@@ -45,7 +66,7 @@ class CompanionOptions:
     mavlink: str | None = None
     """Autopilot link URL overriding the vehicle's ``mavlink`` key."""
     log_dir: Path | None = None
-    """Where the flight recorder writes (None = no recording)."""
+    """Flight recorder directory (overrides ``[recorder] dir``; None and no section = off)."""
     lockstep: bool = False
     """Follow ``sitl-bridge --lockstep`` (docs/lockstep.md)."""
 
@@ -56,38 +77,65 @@ class Companion:
 
     config: FleetConfig
     settings: LinkSettings
+    mesh_settings: MeshSettings
     options: CompanionOptions
     autopilot: Px4Autopilot | None = None
     director: FlightDirector | None = None
     loop: ControlLoop | None = None
+    mesh: MeshNode | None = None
+    bus: OperatorBus | None = None
 
     async def run(self) -> int:
-        vehicle = self.config.vehicle(self.options.vehicle)
-        url = parse_link_url(self.options.mavlink or vehicle.mavlink_url)
-        graph, mission = build_graph(self.config), build_mission(self.config)
-        controller = FormationContainmentController(
-            graph, mission, self.config.controller, agents=[vehicle.index]
-        )
-        clock = MissionClock(lockstep=self.options.lockstep)
+        config, options = self.config, self.options
+        vehicle = config.vehicle(options.vehicle)
+        url = parse_link_url(options.mavlink or vehicle.mavlink_url)
+        graph, mission = build_graph(config), build_mission(config)
+        controller = FormationContainmentController(graph, mission, config.controller,
+                                                    agents=[vehicle.index])
+        clock = MissionClock(lockstep=options.lockstep)
         system_id = vehicle.index + 1
-        async with MavlinkConnection(url, system_id, signing_key=self.settings.signing_key) as link:
-            ap = Px4Autopilot(link, target_system=system_id)
-            director = FlightDirector(
-                ap, self.settings, clock, mission.duration_s, self.config.controller.rate_hz
-            )
-            loop = ControlLoop(
-                index=vehicle.index,
-                n_vehicles=len(self.config.vehicles),
-                controller=controller,
-                autopilot=ap,
-                director=director,
-                rate_hz=self.config.controller.rate_hz,
-                lockstep=self.options.lockstep,
-            )
-            self.autopilot, self.director, self.loop = ap, director, loop
-            return await self._supervise(ap, director, loop)
+        async with contextlib.AsyncExitStack() as stack:
+            link = await stack.enter_async_context(
+                MavlinkConnection(url, system_id, signing_key=self.settings.signing_key))
+            ap = Px4Autopilot(link, target_system=system_id, fleet_origin=config.fleet.origin,
+                              local_frame=_known_local_frame(self.settings, vehicle))
+            director = FlightDirector(ap, self.settings, clock, mission.duration_s,
+                                      config.controller.rate_hz)
+            mesh = None
+            if len(config.vehicles) > 1:
+                mesh = await stack.enter_async_context(MeshNode(
+                    config, vehicle.id, clock=director.mission_time, settings=self.mesh_settings))
+            policy = None
+            if mesh is not None and vehicle.role is Role.FOLLOWER:
+                policy = DegradationPolicy.for_vehicle(config, vehicle.id, self.mesh_settings)
+            recorder = self._recorder(stack)
+            loop = ControlLoop(index=vehicle.index, n_vehicles=len(config.vehicles),
+                               controller=controller, autopilot=ap, director=director,
+                               rate_hz=config.controller.rate_hz, lockstep=options.lockstep,
+                               mesh=mesh, policy=policy, recorder=recorder)
+            mqtt = parse_mqtt_section(config)
+            bus = None
+            if mqtt is not None:
+                bus = await stack.enter_async_context(OperatorBus(mqtt, config, vehicle.id))
+            self.autopilot, self.director, self.loop, self.mesh, self.bus = (
+                ap, director, loop, mesh, bus)
+            return await self._supervise(mission, policy)
 
-    async def _supervise(self, ap, director, loop) -> int:
+    def _recorder(self, stack: contextlib.AsyncExitStack) -> FlightRecorder | None:
+        section = self.config.subsystem_tables.get("recorder")
+        if self.options.log_dir is None and section is None:
+            return None
+        settings = parse_recorder_section(self.config)
+        if not settings.enabled:
+            return None
+        kwargs = {} if self.options.log_dir is None else {"directory": self.options.log_dir}
+        recorder = FlightRecorder.for_vehicle(self.config, self.options.vehicle, settings,
+                                              **kwargs)
+        stack.enter_context(recorder)
+        return recorder
+
+    async def _supervise(self, mission, policy) -> int:
+        ap, director, loop = self.autopilot, self.director, self.loop
         stop = asyncio.Event()
         running = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -96,26 +144,24 @@ class Companion:
         result = EXIT_OK
         try:
             async with asyncio.TaskGroup() as tg:
-                tasks = [
-                    tg.create_task(ap.receive()),
-                    tg.create_task(_heartbeats(ap)),
-                    tg.create_task(loop.run()),
-                ]
+                helpers = [tg.create_task(ap.receive()), tg.create_task(_heartbeats(ap)),
+                           tg.create_task(loop.run()), tg.create_task(self._events())]
+                if self.bus is not None:
+                    helpers += [tg.create_task(self._telemetry()),
+                                tg.create_task(self._commands(mission, policy))]
                 flight = tg.create_task(director.run())
                 stopped = tg.create_task(stop.wait())
                 await asyncio.wait({flight, stopped}, return_when=asyncio.FIRST_COMPLETED)
                 if stopped.done() and not flight.done():
-                    log.warning(
-                        "signal received: handing the vehicle to %s",
-                        self.settings.on_shutdown.value,
-                    )
+                    log.warning("signal received: handing the vehicle to %s",
+                                self.settings.on_shutdown.value)
                     flight.cancel()
                     with contextlib.suppress(Exception):
                         await asyncio.wait_for(director.shutdown(), 5.0)
                     result = EXIT_INTERRUPTED
                 elif flight.done() and not flight.cancelled() and flight.exception() is None:
                     result = EXIT_OK if flight.result() is FlightPhase.DONE else EXIT_FLIGHT
-                for task in (*tasks, stopped):
+                for task in (*helpers, stopped):
                     task.cancel()
         except* TakeoverRefused as group:
             log.error("%s", group.exceptions[0])
@@ -130,7 +176,98 @@ class Companion:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     running.remove_signal_handler(sig)
+        if self.loop is not None and self.loop.recorder is not None:
+            self.loop.recorder.event(self.director.mission_time() or math.nan, "exit",
+                                     f"code {result}")
         return result
+
+    async def _events(self) -> None:
+        """Phase changes (and mesh losses) into the recorder's event log and the journal."""
+        recorder = self.loop.recorder
+
+        async def phases():
+            while True:
+                what = await self.director.events.get()
+                if recorder is not None:
+                    recorder.event(self.director.mission_time() or math.nan, "phase", what)
+                if self.bus is not None:
+                    await self.bus.set_status(mode=self.director.phase.value)
+
+        async def mesh_events():
+            async for event in self.mesh.events():
+                log.info("mesh: %s %s", event.vehicle, event.kind.value)
+                if recorder is not None:
+                    recorder.event(self.director.mission_time() or math.nan,
+                                   f"mesh_{event.kind.value}", event.vehicle)
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(phases())
+            if self.mesh is not None:
+                tg.create_task(mesh_events())
+
+    async def _telemetry(self) -> None:
+        period = 1.0 / self.bus.settings.telemetry_hz
+        while True:
+            await asyncio.sleep(period)
+            with contextlib.suppress(Exception):  # telemetry must never take the vehicle down
+                await self.bus.publish_telemetry(self._telemetry_payload())
+
+    def _telemetry_payload(self) -> dict:
+        step, ap, loop = self.loop.last, self.autopilot, self.loop
+        out: dict = {"t": self.director.mission_time() or 0.0, "mode": self.director.phase.value}
+        if step is not None:
+            out["position"] = [float(x) for x in step.own.position]
+            out["velocity"] = [float(x) for x in step.own.velocity]
+            out["yaw"] = float(step.own.yaw)
+            if step.output is not None:
+                out["error_m"] = float(math.dist(step.output.error[0][:3], (0.0, 0.0, 0.0)))
+                out["gains"] = [float(x) for x in step.output.gains[0]]
+            if step.degradation is not None:
+                out["degradation"] = step.degradation.action.value
+        p50, p99 = loop.stats.percentiles()
+        out["link"] = {
+            "autopilot_mode": ap.telemetry.mode.name,
+            "armed": ap.telemetry.armed,
+            "received": ap.link.counters.received,
+            "bad": ap.link.counters.bad_data + ap.link.counters.bad_signature,
+            "latency_p50_ms": 1e3 * p50 if math.isfinite(p50) else None,
+            "latency_p99_ms": 1e3 * p99 if math.isfinite(p99) else None,
+            "deadline_misses": loop.stats.deadline_misses,
+        }
+        if self.mesh is not None:
+            out["mesh"] = {"lost": sorted(self.mesh.lost)}
+        return out
+
+    async def _commands(self, mission, policy) -> None:
+        async for command in self.bus.commands():
+            await self._apply(command, mission, policy)
+
+    async def _apply(self, command: Command, mission, policy) -> None:
+        director = self.director
+        log.info("operator: %s", command.kind.value)
+        if command.kind is CommandKind.START:
+            if policy is not None:
+                policy.reset()
+            if director.phase is FlightPhase.HOLDING:
+                director.request("resume")
+            else:
+                director.request_start(command.at_unix)
+        elif command.kind is CommandKind.HOLD:
+            director.request(AutopilotAction.HOLD)
+        elif command.kind is CommandKind.LAND:
+            director.request(AutopilotAction.LAND)
+        elif command.kind is CommandKind.FORMATION:
+            now = max(director.mission_time() or 0.0, 0.0)
+            at = now if command.at_s is None else max(command.at_s, now)
+            mission.formation.switch_to(command.formation, at)
+
+
+def _known_local_frame(settings: LinkSettings, vehicle) -> LocalFrame | None:
+    if settings.local_frame is LocalFrameRule.SHARED:
+        return LocalFrame()
+    if settings.local_frame is LocalFrameRule.INITIAL:
+        return LocalFrame(tuple(vehicle.initial[:3]))
+    return None  # learnt from GPS_GLOBAL_ORIGIN
 
 
 async def _heartbeats(ap: Px4Autopilot) -> None:
@@ -144,4 +281,15 @@ def build_companion(options: CompanionOptions) -> Companion:
     config = load_fleet_config(options.config)
     vehicle = config.vehicle(options.vehicle)
     parse_link_url(options.mavlink or vehicle.mavlink_url)
-    return Companion(config, parse_link_section(config), options)
+    mesh_settings = parse_mesh_section(config)
+    if mesh_settings.key_is_default and len(config.vehicles) > 1 and not _all_loopback(config):
+        raise ConfigError("mesh: no [mesh] key or key_file: the built-in development key is "
+                          "only allowed when every mesh address is on loopback (SITL)")
+    parse_mqtt_section(config)
+    parse_recorder_section(config)
+    return Companion(config, parse_link_section(config), mesh_settings, options)
+
+
+def _all_loopback(config: FleetConfig) -> bool:
+    return all(v.mesh_address[0].startswith("127.") or v.mesh_address[0] == "localhost"
+               for v in config.vehicles)

@@ -118,6 +118,7 @@ class FlightDirector:
             (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
             (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+            (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 1.0),
         ):
             result = await self.ap.request_interval(msg_id, hz)
             if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
@@ -137,9 +138,19 @@ class FlightDirector:
         deadline = time.monotonic() + self.settings.health_timeout_s
         while self.ap.state is None or not self._healthy():
             if time.monotonic() > deadline:
+                if self.ap.local_frame is None:
+                    missing = "GPS_GLOBAL_ORIGIN (where its local frame sits)"
+                else:
+                    missing = "local position" if self.ap.state is None else "pre-arm health"
                 raise LinkError(
-                    f"{self.ap.link.url}: no local position / health within "
+                    f"{self.ap.link.url}: no {missing} from the autopilot within "
                     f"{self.settings.health_timeout_s:g} s"
+                )
+            if self.ap.local_frame is None:
+                await self.ap.command(
+                    mavlink.MAV_CMD_REQUEST_MESSAGE,
+                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+                    retries=1,
                 )
             await asyncio.sleep(0.05)
 

@@ -5,6 +5,11 @@ one tick per new autopilot state (docs/lockstep.md), answered with exactly one s
 with that state's ``time_boot_ms``. Outside the FLYING phase the loop still streams a
 keep-alive (zero acceleration = hover thrust, zero yaw rate) so PX4's offboard proof of life
 holds; the law and its adaptive gains only run while flying.
+
+Each tick: own state from the autopilot, every other vehicle from the mesh, the degradation
+policy's verdict (a follower that lost a dependency holds its last safe desired state with the
+same law, :meth:`FormationContainmentController.hold_step`), the command, a last-line check,
+the setpoint, the mesh broadcast and the flight-recorder row.
 """
 
 from __future__ import annotations
@@ -13,7 +18,6 @@ import asyncio
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
@@ -23,32 +27,16 @@ from companion.control.formation_containment import (
     FormationContainmentController,
 )
 from companion.flight import FlightDirector, FlightPhase
-from companion.link.px4 import OwnState, Px4Autopilot
-
-
-class Neighbours(Protocol):
-    """What the loop needs from the mesh (an adapter over :mod:`companion.mesh`)."""
-
-    def fill(self, state: FleetState, ages: np.ndarray, now: float) -> None:
-        """Write every other vehicle's latest state into ``state`` (NaN where never heard)."""
-        ...
-
-    def publish(
-        self, mission_time: float, own: OwnState, command: np.ndarray, flags: int
-    ) -> None: ...
-
-    async def wait_for(self, mission_time: float, timeout: float) -> None: ...
-
-
-class StepSink(Protocol):
-    """The flight recorder (and anything else that wants every step)."""
-
-    def write(self, step: LoopStep) -> None: ...
+from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
+from companion.mesh import HealthFlags, MeshNode, VehicleState
+from companion.mesh.degradation import DegradationAction, DegradationDecision, DegradationPolicy
+from companion.recorder import FlightRecorder, StepRecord
+from companion.settings import AutopilotAction
 
 
 @dataclass
 class LoopStep:
-    """Everything one tick produced, for the recorder and the operator bus."""
+    """Everything one tick produced (kept as ``ControlLoop.last`` for telemetry)."""
 
     mission_time: float
     time_boot_ms: int
@@ -58,6 +46,7 @@ class LoopStep:
     yaw_rate: float
     output: ControlOutput | None
     ages: np.ndarray
+    degradation: DegradationDecision | None
     latency_s: float
 
 
@@ -68,43 +57,44 @@ class LoopStats:
     """Realtime ticks that started more than one period late."""
     non_finite_commands: int = 0
     """Commands the last-line check replaced by a keep-alive (should stay 0)."""
+    lockstep_mesh_waits_timed_out: int = 0
+    """Ticks computed before every neighbour's previous-tick state arrived."""
     latencies_s: deque = field(default_factory=lambda: deque(maxlen=5000))
     """State arrival -> setpoint sent, last 5000 ticks."""
+    compute_s: deque = field(default_factory=lambda: deque(maxlen=5000))
+    """Time inside a tick (law + mesh + recorder), last 5000 ticks."""
 
-    def latency_percentiles(self) -> tuple[float, float]:
-        if not self.latencies_s:
+    def percentiles(self, which: str = "latencies_s") -> tuple[float, float]:
+        data = getattr(self, which)
+        if not data:
             return float("nan"), float("nan")
-        a = np.fromiter(self.latencies_s, float)
+        a = np.fromiter(data, float)
         return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
 class ControlLoop:
-    def __init__(
-        self,
-        *,
-        index: int,
-        n_vehicles: int,
-        controller: FormationContainmentController,
-        autopilot: Px4Autopilot,
-        director: FlightDirector,
-        rate_hz: float,
-        lockstep: bool,
-        neighbours: Neighbours | None = None,
-        sinks: tuple[StepSink, ...] = (),
-    ) -> None:
+    def __init__(self, *, index: int, n_vehicles: int, controller: FormationContainmentController,
+                 autopilot: Px4Autopilot, director: FlightDirector, rate_hz: float,
+                 lockstep: bool, mesh: MeshNode | None = None,
+                 policy: DegradationPolicy | None = None,
+                 recorder: FlightRecorder | None = None) -> None:
         self.index = index
         self.controller = controller
         self.ap = autopilot
         self.director = director
         self.dt = 1.0 / rate_hz
         self.lockstep = lockstep
-        self.neighbours = neighbours
-        self.sinks = sinks
+        self.mesh = mesh
+        self.policy = policy
+        self.recorder = recorder
         self.stats = LoopStats()
         self.last: LoopStep | None = None
         self._state = FleetState.zeros(n_vehicles)
         self._ages = np.full(n_vehicles, np.inf)
+        self._fresh = np.zeros(n_vehicles, dtype=bool)
         self._limits = controller.section.limits
+        self._last_desired: np.ndarray | None = None
+        self._degradation_landing = False
 
     async def run(self) -> None:
         last_ms = -1
@@ -129,47 +119,107 @@ class ControlLoop:
             await self._tick(own)
 
     async def _tick(self, own: OwnState) -> None:
+        started = time.monotonic()
         t = self.director.mission_time()
         phase = self.director.phase
-        s, i = self._state, self.index
-        if self.neighbours is not None and t is not None:
-            if self.lockstep:
-                await self.neighbours.wait_for(t - self.dt, timeout=0.05)
-            self.neighbours.fill(s, self._ages, t)
-        s.position[i], s.velocity[i] = own.position, own.velocity
-        s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
-        self._ages[i] = 0.0
+        self._gather(own)
+        if self.mesh is not None and t is not None and self.lockstep:
+            if not await self.mesh.wait_for(t - self.dt, timeout=0.05):
+                self.stats.lockstep_mesh_waits_timed_out += 1
+            self._gather(own)
 
-        output = None
-        acceleration = np.zeros(3)
-        yaw_rate = 0.0
+        output, decision = None, None
         if phase is FlightPhase.FLYING and t is not None:
-            output = self.controller.step(t, s, self.dt)
-            acceleration, yaw_rate = output.acceleration[0], float(output.yaw_rate[0])
+            output, decision = self._fly(t, own)
+        acceleration = np.zeros(3) if output is None else output.acceleration[0]
+        yaw_rate = 0.0 if output is None else float(output.yaw_rate[0])
         acceleration, yaw_rate = self._last_line(acceleration, yaw_rate)
         self.ap.send_acceleration(acceleration, yaw_rate, own.time_boot_ms)
         latency = time.monotonic() - own.received_monotonic
-        self.stats.ticks += 1
-        self.stats.latencies_s.append(latency)
 
         command = np.zeros(4) if output is None else output.command[0]
-        s.acceleration[i] = command
-        if self.neighbours is not None and t is not None:
-            self.neighbours.publish(t, own, command, flags=0)
-        step = LoopStep(
-            t if t is not None else float("nan"),
-            own.time_boot_ms,
-            phase,
-            own,
-            acceleration,
-            yaw_rate,
-            output,
-            self._ages.copy(),
-            latency,
-        )
+        self._state.acceleration[self.index] = command
+        if self.mesh is not None and t is not None:
+            self.mesh.send(VehicleState(t, own.position, own.velocity, own.yaw, own.yaw_rate,
+                                        tuple(command), self._flags(phase, decision)))
+        step = LoopStep(t if t is not None else float("nan"), own.time_boot_ms, phase, own,
+                        acceleration, yaw_rate, output, self._ages.copy(), decision, latency)
         self.last = step
-        for sink in self.sinks:
-            sink.write(step)
+        self.stats.ticks += 1
+        self.stats.latencies_s.append(latency)
+        if self.recorder is not None:
+            self._record(step)
+        self.stats.compute_s.append(time.monotonic() - started)
+
+    def _gather(self, own: OwnState) -> None:
+        """Fleet state: neighbours from the mesh, own row from the autopilot."""
+        s, i = self._state, self.index
+        if self.mesh is not None:
+            snap = self.mesh.snapshot()
+            f = snap.fleet
+            s.position[:], s.velocity[:] = f.position, f.velocity
+            s.yaw[:], s.yaw_rate[:] = f.yaw, f.yaw_rate
+            own_command = s.acceleration[i].copy()
+            s.acceleration[:] = f.acceleration
+            s.acceleration[i] = own_command
+            self._ages[:] = snap.ages
+            self._fresh[:] = snap.fresh
+        s.position[i], s.velocity[i] = own.position, own.velocity
+        s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
+        self._ages[i], self._fresh[i] = 0.0, True
+
+    def _fly(self, t: float, own: OwnState):
+        decision = None
+        if self.policy is not None:
+            xi = (*own.position, own.yaw)
+            decision = self.policy.update(t, self._fresh, desired=self._last_desired, own=xi)
+        if decision is None or decision.action is DegradationAction.NOMINAL:
+            output = self.controller.step(t, self._state, self.dt)
+            self._last_desired = output.desired[0].copy()
+            return output, decision
+        target = np.array(decision.hold_target if decision.hold_target is not None
+                          else (*own.position, own.yaw))
+        output = self.controller.hold_step(self._state, target[None, :], self.dt)
+        if decision.action is DegradationAction.LAND and not self._degradation_landing:
+            self._degradation_landing = True
+            self.director.request(AutopilotAction.LAND)
+        return output, decision
+
+    def _flags(self, phase: FlightPhase, decision: DegradationDecision | None) -> HealthFlags:
+        t = self.ap.telemetry
+        flags = HealthFlags(0)
+        if t.armed:
+            flags |= HealthFlags.ARMED
+        if t.mode is Px4Mode.OFFBOARD:
+            flags |= HealthFlags.OFFBOARD
+        if t.landed:
+            flags |= HealthFlags.LANDED
+        if t.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
+            flags |= HealthFlags.FAILSAFE
+        if phase is FlightPhase.FLYING:
+            flags |= HealthFlags.MISSION_ACTIVE
+        if phase is FlightPhase.HOLDING:
+            flags |= HealthFlags.HOLDING
+        if phase is FlightPhase.LANDING:
+            flags |= HealthFlags.LANDING
+        if decision is not None and decision.action is not DegradationAction.NOMINAL:
+            flags |= HealthFlags.LOST_LEADER
+        return flags
+
+    def _record(self, step: LoopStep) -> None:
+        own = step.own
+        degradation = "" if step.degradation is None else step.degradation.action.value
+        loop_ms = 1e3 * step.latency_s
+        if step.output is not None:
+            row = StepRecord.from_output(step.mission_time, step.phase.value, own.position,
+                                         own.velocity, own.yaw, own.yaw_rate, step.output,
+                                         ages=step.ages, degradation=degradation,
+                                         loop_ms=loop_ms)
+        else:
+            row = StepRecord(step.mission_time, step.phase.value, own.position, own.velocity,
+                             own.yaw, own.yaw_rate, ages=step.ages, degradation=degradation,
+                             loop_ms=loop_ms)
+        self.recorder.record(row)
 
     def _last_line(self, acc: np.ndarray, yaw_rate: float) -> tuple[np.ndarray, float]:
         """Never send NaN, inf or anything beyond the configured limits."""

@@ -24,6 +24,17 @@ class StartRule(StrEnum):
     """Start as soon as the vehicle is ready (bench tests of one vehicle)."""
 
 
+class LocalFrameRule(StrEnum):
+    """Where each autopilot's LOCAL_POSITION_NED origin sits in the fleet's world frame."""
+
+    GPS_ORIGIN = "gps_origin"
+    """From GPS_GLOBAL_ORIGIN (PX4's EKF origin) against ``[fleet] origin``: GNSS fleets, SITL."""
+    SHARED = "shared"
+    """Every autopilot already reports the fleet frame (motion capture, one EKF origin)."""
+    INITIAL = "initial"
+    """The vehicle's configured ``initial`` position is its local origin (bench setups)."""
+
+
 class AutopilotAction(StrEnum):
     """What PX4 does when the companion's setpoints stop (COM_OBL_RC_ACT) or on shutdown."""
 
@@ -67,6 +78,8 @@ class LinkSettings:
     """Rate to request LOCAL_POSITION_NED/ATTITUDE at; None = the control rate."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes) from ``signing_key`` (hex) or ``signing_key_file``."""
+    local_frame: LocalFrameRule = LocalFrameRule.GPS_ORIGIN
+    """How local positions map to the fleet's world frame (see :class:`LocalFrameRule`)."""
 
 
 def parse_link_section(config: FleetConfig) -> LinkSettings:
@@ -91,6 +104,8 @@ def parse_link_section(config: FleetConfig) -> LinkSettings:
         land_at_end=r.boolean("land_at_end", d.land_at_end),
         stream_rate_hz=r.number("stream_rate_hz", None, positive=True, maximum=500.0),
         signing_key=_signing_key(r, config),
+        local_frame=LocalFrameRule(r.string("local_frame", d.local_frame.value,
+                                            choices=[x.value for x in LocalFrameRule])),
     )
     r.done()
     return settings

@@ -10,9 +10,9 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any, NoReturn
 
+from companion.errors import ConfigError
 
-class ConfigError(ValueError):
-    """A configuration problem, phrased for the person who wrote the file."""
+__all__ = ["ConfigError", "TableReader"]
 
 
 _MISSING = object()

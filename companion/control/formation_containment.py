@@ -219,3 +219,38 @@ class FormationContainmentController:
             gains=self.law.gains.copy(),
             saturated=saturated,
         )
+
+    def hold_step(self, state: FleetState, target: np.ndarray, dt: float) -> ControlOutput:
+        """Fly the controlled agents to fixed ``target`` states (k, 4) with the same law.
+
+        The degraded mode of a follower that lost a dependency: it tracks its last safe desired
+        state like a leader tracks a stopped reference, with the gains it already adapted.
+        """
+        agents = self.agents
+        xi = np.empty((len(agents), 4))
+        xi[:, :3] = state.position[agents]
+        xi[:, 3] = state.yaw[agents]
+        target = np.asarray(target, dtype=float).reshape(len(agents), 4)
+        error = target - xi
+        error[:, 3] = wrap(error[:, 3])
+        error_dot = np.empty((len(agents), 4))
+        error_dot[:, :3] = -state.velocity[agents]
+        error_dot[:, 3] = -state.yaw_rate[agents]
+        sigma = error_dot + self.lam * error
+        u = self.law.output(sigma)
+        command = self.lam * error_dot - u
+        command, yaw_rate, saturated = self.limiter.apply(command, state.yaw_rate[agents], dt)
+        self.law.update(sigma, dt, saturated)
+        return ControlOutput(
+            acceleration=command[:, :3],
+            yaw_rate=yaw_rate,
+            command=command,
+            desired=target.copy(),
+            error=error,
+            surface_error=error,
+            sigma=sigma,
+            u=u,
+            gains=self.law.gains.copy(),
+            saturated=saturated,
+        )
+

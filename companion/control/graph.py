@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config.reader import ConfigError
+from companion.errors import ConfigError
 
 
 @dataclass(frozen=True, eq=False)

@@ -229,6 +229,30 @@ class FormationSchedule:
             vel, acc = ds * delta, dds * delta
         return Reference(current.copy(), vel, acc)
 
+    def switch_to(self, name: str, at_s: float, transition_s: float | None = None) -> float:
+        """Re-plan: from ``at_s`` blend into formation ``name`` (an operator command).
+
+        Planned switches after ``at_s`` are dropped; a blend already under way finishes first
+        (the switch is moved to its end), so the offsets stay C1. Returns the start used.
+        """
+        source = next((f for f in self.formations if f.name == name), None)
+        if source is None:
+            known = ", ".join(f.name for f in self.formations)
+            raise ValueError(f"unknown formation {name!r} ({known})")
+        kept = [f for f in self.formations if f.start_s <= at_s]
+        last = kept[-1]
+        start = max(at_s, last.start_s + last.transition_s)
+        blend_s = source.transition_s if transition_s is None else transition_s
+        if blend_s <= 0.0:
+            blend_s = 2.0  # an operator switch is never a step: 2 s of quintic blend
+        kept.append(Formation(source.name, start, blend_s, source.offsets))
+        self.formations = tuple(kept)
+        self._offsets = [
+            np.array([f.offsets[lid] for lid in self.leader_ids], dtype=float)
+            for f in self.formations
+        ]
+        return start
+
     def active(self, t: float) -> str:
         """Name of the formation being flown (or entered) at time t."""
         name = self.formations[0].name

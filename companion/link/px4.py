@@ -94,6 +94,7 @@ class Telemetry:
     extended_state: object | None = None
     sys_status: object | None = None
     home: object | None = None
+    gps_origin: object | None = None
 
     @property
     def mode(self) -> Px4Mode:
@@ -132,9 +133,15 @@ def yaw_rate_from_attitude(att) -> float:
 class Px4Autopilot:
     """Talks to one PX4 over a :class:`MavlinkConnection`; run :meth:`receive` as a task."""
 
-    def __init__(self, link: MavlinkConnection, target_system: int) -> None:
+    def __init__(self, link: MavlinkConnection, target_system: int,
+                 fleet_origin: frames.GeodeticOrigin | None = None,
+                 local_frame: frames.LocalFrame | None = None) -> None:
+        """``local_frame`` known up front (shared mocap frame, or the configured spawn point);
+        otherwise it is learnt from GPS_GLOBAL_ORIGIN against ``fleet_origin``."""
         self.link = link
         self.target_system = target_system
+        self.fleet_origin = fleet_origin or frames.GeodeticOrigin()
+        self.local_frame = local_frame
         self.target_component = 1
         self.telemetry = Telemetry()
         self.status_texts: list[str] = []
@@ -143,7 +150,7 @@ class Px4Autopilot:
         self._state_changed = asyncio.Condition()
         self._heartbeat_seen = asyncio.Event()
         self._state: OwnState | None = None
-        self._yaw_rate_source = "attitude"
+        self._learn_frame = local_frame is None
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -176,6 +183,12 @@ class Px4Autopilot:
             t.sys_status = msg
         elif kind == "HOME_POSITION":
             t.home = msg
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            t.gps_origin = msg
+            if self._learn_frame:
+                lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+                enu = frames.geodetic_to_enu(self.fleet_origin, lla)
+                self.local_frame = frames.LocalFrame(tuple(float(x) for x in enu))
         elif kind == "COMMAND_ACK":
             queue = self._acks.get(msg.command)
             if queue is not None:
@@ -193,12 +206,14 @@ class Px4Autopilot:
         values = (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz)
         if not all(math.isfinite(v) for v in values):
             return  # keep the last good state; staleness shows up in its age
+        if self.local_frame is None:
+            return  # where the local frame sits in the fleet's world is not known yet
         att = self.telemetry.attitude
         yaw = frames.yaw_ned_to_enu(att.yaw) if att is not None else 0.0
         yaw_rate = yaw_rate_from_attitude(att) if att is not None else 0.0
         self._state = OwnState(
             time_boot_ms=int(lp.time_boot_ms),
-            position=frames.ned_to_enu(np.array(values[:3])),
+            position=self.local_frame.to_world(np.array(values[:3])),
             velocity=frames.ned_to_enu(np.array(values[3:])),
             yaw=float(yaw),
             yaw_rate=float(yaw_rate),

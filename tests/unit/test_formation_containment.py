@@ -143,3 +143,21 @@ def test_commands_respect_limits_and_bad_neighbour_states_become_hover(paper):
     assert hit.any()
     np.testing.assert_allclose(out.acceleration[f[hit]], 0.0)  # hover, not NaN
     np.testing.assert_array_equal(ctl.gains[f[hit]], gains_before[f[hit]])  # gains untouched
+
+
+def test_hold_step_brings_a_vehicle_to_its_hold_target(paper):
+    graph, mission = build_graph(paper), build_mission(paper)
+    ctl = FormationContainmentController(graph, mission, paper.controller, agents=[0])
+    s = _state(paper)
+    s.position[0] = [0.5, -0.5, 1.0]
+    target = np.array([[0.0, 0.0, 1.5, 0.3]])
+    dt = 0.01
+    for _ in range(800):
+        out = ctl.hold_step(s, target, dt)
+        s.velocity[0] += dt * out.acceleration[0]
+        s.position[0] += dt * s.velocity[0]
+        s.yaw_rate[0] = out.yaw_rate[0]
+        s.yaw[0] += dt * out.yaw_rate[0]
+    np.testing.assert_allclose(s.position[0], target[0, :3], atol=0.01)
+    assert abs(s.yaw[0] - 0.3) < 0.01
+    np.testing.assert_allclose(out.desired, target)

@@ -83,3 +83,22 @@ def test_shapes():
     np.testing.assert_allclose(tet.mean(axis=0), 0.0, atol=1e-12)
     poly = m.polygon_offsets(6, 2.0)
     np.testing.assert_allclose(np.linalg.norm(poly[:, :3], axis=1), 2.0)
+
+
+def test_operator_formation_switch_replans_smoothly():
+    a = m.Formation("a", 0.0, 0.0, {"L1": (1, 0, 0, 0)})
+    b = m.Formation("b", 10.0, 2.0, {"L1": (0, 1, 0, 0)})
+    sched = m.FormationSchedule(["L1"], [a, b])
+    assert sched.switch_to("a", 11.0) == 12.0  # waits for the blend into "b" to finish
+    assert [f.name for f in sched.formations] == ["a", "b", "a"]
+    np.testing.assert_allclose(sched.evaluate(20.0).position[0, :3], [1, 0, 0])
+    h = 1e-5
+    for t in np.linspace(11.5, 14.5, 31):  # C1 through the re-planned blend
+        lo, hi = sched.evaluate(t - h), sched.evaluate(t + h)
+        np.testing.assert_allclose((hi.position - lo.position) / (2 * h),
+                                   sched.evaluate(t).velocity, atol=1e-4)
+    sched2 = m.FormationSchedule(["L1"], [a, b])
+    sched2.switch_to("b", 5.0)  # before the planned switch: it replaces it
+    assert [f.start_s for f in sched2.formations] == [0.0, 5.0]
+    with pytest.raises(ValueError, match="unknown formation"):
+        sched2.switch_to("c", 6.0)
