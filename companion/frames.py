@@ -105,6 +105,58 @@ def quat_from_yaw(yaw):
     return np.stack([np.cos(half), zeros, zeros, np.sin(half)], axis=-1)
 
 
+def quat_conjugate(q):
+    """Inverse rotation of a unit (w, x, y, z) quaternion."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
+
+
+def quat_rotate(q, vector):
+    """Rotate ``vector`` from a quaternion's body frame into its world frame (v' = q v q*)."""
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(vector, dtype=float)
+    w, u = q[..., :1], q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def world_to_body(q, vector):
+    """World-frame ``vector`` expressed in the body frame of attitude ``q`` (inverse rotation)."""
+    return quat_rotate(quat_conjugate(q), vector)
+
+
+def heading_frame_to_ned(vector, yaw_ned):
+    """MAV_FRAME_BODY_NED vector (x forward, y right, z down, levelled by heading) -> NED.
+
+    PX4 reads SET_POSITION_TARGET_LOCAL_NED in frame 8 as the vehicle's heading frame: rotated
+    about down by the current NED yaw, no roll or pitch.
+    """
+    v = np.asarray(vector, dtype=float)
+    c, s = np.cos(yaw_ned), np.sin(yaw_ned)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1], v[..., 2]], -1)
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """An autopilot's local NED frame: NED axes anchored at ``origin_enu`` of the world frame.
+
+    A real PX4 anchors LOCAL_POSITION_NED at its EKF origin (where it first had a position), so
+    every vehicle of a fleet reports its own local frame; GPS_GLOBAL_ORIGIN says where it is.
+    Only positions shift; velocities and accelerations convert with :func:`enu_to_ned`.
+    """
+
+    origin_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """World ENU position of the local frame's origin, metres."""
+
+    def to_ned(self, position_enu):
+        """World ENU position -> local NED position."""
+        return enu_to_ned(np.asarray(position_enu, dtype=float) - np.asarray(self.origin_enu))
+
+    def to_world(self, position_ned):
+        """Local NED position -> world ENU position."""
+        return ned_to_enu(position_ned) + np.asarray(self.origin_enu)
+
+
 # --- geodetic -------------------------------------------------------------------------------
 
 _WGS84_A = 6378137.0

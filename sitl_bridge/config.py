@@ -1,4 +1,4 @@
-"""The simulator's own sections of a fleet file: ``[sim]``, ``[wind]`` and ``[airframe]``.
+"""The simulator's own sections of a fleet file: ``[sim]``, ``[wind]``, ``[airframe]``, ``[sitl]``.
 
 Kept apart from :mod:`companion.config` so a companion computer never needs to know about the
 simulated world, while ``fleet check`` still validates every key of the file.
@@ -7,8 +7,9 @@ simulated world, while ``fleet check`` still validates every key of the file.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
+from pathlib import Path
 
 from companion.config import ConfigError, FleetConfig, TableReader
 
@@ -69,20 +70,97 @@ class WindSection:
     """Seed of the turbulence (same seed -> same gusts)."""
 
 
+class ClockMode(StrEnum):
+    REALTIME = "realtime"
+    """Wall clock: physics stepped at ``realtime_rate_hz``, streams at PX4's rates."""
+    LOCKSTEP = "lockstep"
+    """Simulated time advances when every attached companion has answered (docs/lockstep.md)."""
+
+
+class LocalOrigin(StrEnum):
+    SPAWN = "spawn"
+    """Each autopilot's LOCAL_POSITION_NED starts at its own spawn point, as a real PX4's EKF
+    origin does (GPS_GLOBAL_ORIGIN says where that is)."""
+    FLEET = "fleet"
+    """Every autopilot's local frame is the fleet's world frame (origin at ``[fleet.origin]``)."""
+
+
+Endpoint = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class SitlEndpoints:
+    """Per-vehicle overrides of the UDP endpoints (``[sitl.endpoints.<id>]``)."""
+
+    bind: Endpoint | None = None
+    """Where the API link listens (default bind_host:bind_base_port + index)."""
+    peer: Endpoint | None = None
+    """Where the API link sends (default: from the vehicle's ``mavlink`` URL)."""
+    no_peer: bool = False
+    """``peer = "none"``: only answer whoever sends to the link."""
+    gcs_bind: Endpoint | None = None
+    """Where the GCS link listens (default bind_host:gcs_bind_base_port + index)."""
+    gcs_peer: Endpoint | None = None
+    """Where the GCS link sends (default ``[sitl] gcs_peer``)."""
+
+
+@dataclass(frozen=True)
+class SitlSection:
+    """``[sitl]``: how ``sitl-bridge`` exposes the emulated autopilots."""
+
+    clock: ClockMode = ClockMode.REALTIME
+    """Default clock when the command line names none."""
+    realtime_rate_hz: float = 100.0
+    """Bridge ticks per second in real time (physics, commander and streams); divides physics_hz."""
+    bind_host: str = "127.0.0.1"
+    """Address the vehicles' UDP endpoints bind (PX4 SITL binds every interface: "0.0.0.0")."""
+    bind_base_port: int = 14580
+    """Vehicle k's API link binds bind_base_port + k (PX4 SITL: 14580 + instance)."""
+    companion_host: str = "127.0.0.1"
+    """Where to send when a vehicle's ``mavlink`` URL listens on every interface (udpin:0.0.0.0)."""
+    gcs: bool = False
+    """Also open PX4's GCS link per vehicle (``--gcs`` turns it on too)."""
+    gcs_bind_base_port: int = 18570
+    """Vehicle k's GCS link binds gcs_bind_base_port + k."""
+    gcs_peer: Endpoint = ("127.0.0.1", 14550)
+    """Where every GCS link sends (QGroundControl's port)."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key of every vehicle at boot (from ``signing_key`` hex or
+    ``signing_key_file``); None = unsigned until a SETUP_SIGNING."""
+    unsigned_allowed: tuple[str, ...] = ("HEARTBEAT", "RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
+    """Messages accepted unsigned once a key is set (PX4's list)."""
+    local_origin: LocalOrigin = LocalOrigin.SPAWN
+    """Where each autopilot's local NED frame is anchored."""
+    lockstep_timeout_s: float = 2.0
+    """Wall time a lockstep companion may take to answer a tick before it is detached."""
+    lockstep_start_timeout_s: float = 60.0
+    """Wall time the first tick waits for every vehicle's companion to attach and answer."""
+    lockstep_resend_s: float = 0.25
+    """While waiting, the unanswered tick is re-sent this often (wall time)."""
+    params: dict[str, float] = field(default_factory=dict)
+    """``[sitl.params]``: boot values of PX4 parameters, for every vehicle."""
+    endpoints: dict[str, SitlEndpoints] = field(default_factory=dict)
+    """``[sitl.endpoints.<id>]``: per-vehicle endpoint overrides."""
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     sim: SimSection
     wind: WindSection
     airframe: dict[str, float]
     """Overrides of :class:`sitl_bridge.vehicle.params.QuadrotorParams` fields."""
+    sitl: SitlSection = field(default_factory=SitlSection)
+    """How ``sitl-bridge`` exposes the fleet."""
 
 
 def load_simulation_config(config: FleetConfig) -> SimulationConfig:
     tables = config.subsystem_tables
+    sim = _sim(TableReader(tables.get("sim", {}), "sim"))
     return SimulationConfig(
-        _sim(TableReader(tables.get("sim", {}), "sim")),
+        sim,
         _wind(TableReader(tables.get("wind", {}), "wind")),
         _airframe(TableReader(tables.get("airframe", {}), "airframe")),
+        _sitl(TableReader(tables.get("sitl", {}), "sitl"), config, sim),
     )
 
 
@@ -141,4 +219,141 @@ def _airframe(r: TableReader) -> dict[str, float]:
         QuadrotorParams(**out)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"airframe: {exc}") from None
+    return out
+
+
+def _endpoint(r: TableReader, name: str, default=None) -> Endpoint | None:
+    if not r.has(name):
+        r.raw(name, None)
+        return default
+    text = r.string(name)
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        r.fail(name, f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _sitl(r: TableReader, config: FleetConfig, sim: SimSection) -> SitlSection:
+    d = SitlSection()
+    clock = ClockMode(r.string("clock", d.clock.value, choices=[c.value for c in ClockMode]))
+    rate = r.number("realtime_rate_hz", d.realtime_rate_hz, minimum=20.0, maximum=1000.0)
+    ratio = sim.physics_hz / rate
+    if abs(ratio - round(ratio)) > 1e-9:
+        r.fail("realtime_rate_hz", f"{rate:g} Hz must divide sim.physics_hz ({sim.physics_hz:g})")
+    origin = LocalOrigin(
+        r.string("local_origin", d.local_origin.value, choices=[o.value for o in LocalOrigin])
+    )
+    out = SitlSection(
+        clock=clock,
+        realtime_rate_hz=rate,
+        bind_host=r.string("bind_host", d.bind_host),
+        bind_base_port=r.integer("bind_base_port", d.bind_base_port, minimum=1024, maximum=65000),
+        companion_host=r.string("companion_host", d.companion_host),
+        gcs=r.boolean("gcs", d.gcs),
+        gcs_bind_base_port=r.integer(
+            "gcs_bind_base_port", d.gcs_bind_base_port, minimum=1024, maximum=65000
+        ),
+        gcs_peer=_endpoint(r, "gcs_peer", d.gcs_peer),  # type: ignore[arg-type]
+        signing_key=_signing_key(r, config),
+        unsigned_allowed=_unsigned_allowed(r, d.unsigned_allowed),
+        local_origin=origin,
+        lockstep_timeout_s=r.number(
+            "lockstep_timeout_s", d.lockstep_timeout_s, minimum=0.05, maximum=600.0
+        ),
+        lockstep_start_timeout_s=r.number(
+            "lockstep_start_timeout_s", d.lockstep_start_timeout_s, minimum=0.0, maximum=3600.0
+        ),
+        lockstep_resend_s=r.number(
+            "lockstep_resend_s", d.lockstep_resend_s, minimum=0.01, maximum=60.0
+        ),
+        params=_sitl_params(r.table("params")),
+        endpoints=_sitl_endpoints(r.table("endpoints"), config),
+    )
+    r.done()
+    return out
+
+
+def _signing_key(r: TableReader, config: FleetConfig) -> bytes | None:
+    from sitl_bridge.autopilot.signing import parse_key
+
+    text = r.string("signing_key", None)
+    path = r.string("signing_key_file", None)
+    if text is not None and path is not None:
+        r.fail("signing_key_file", "give signing_key or signing_key_file, not both")
+    if path is not None:
+        file = Path(path).expanduser()
+        if not file.is_absolute() and config.source is not None:
+            file = config.source.parent / file
+        try:
+            data = file.read_bytes()
+        except OSError as exc:
+            r.fail("signing_key_file", f"cannot read {file} ({exc.strerror or exc})")
+        if len(data) == 32:
+            return data
+        text = data.decode("ascii", errors="replace")
+        name = "signing_key_file"
+    else:
+        name = "signing_key"
+    if text is None:
+        return None
+    try:
+        return parse_key(text)
+    except ValueError as exc:
+        r.fail(name, str(exc))
+
+
+def _unsigned_allowed(r: TableReader, default: tuple[str, ...]) -> tuple[str, ...]:
+    from sitl_bridge.autopilot.signing import message_ids
+
+    names = r.string_list("unsigned_allowed", list(default))
+    for k, name in enumerate(names):
+        try:
+            message_ids([name])
+        except KeyError:
+            r.fail(f"unsigned_allowed[{k}]", f"unknown MAVLink message {name!r}")
+    return tuple(n.upper() for n in names)
+
+
+def _sitl_params(r: TableReader) -> dict[str, float]:
+    from sitl_bridge.autopilot.params import ParamError, ParamStore, param_specs
+
+    specs = param_specs()
+    out = {}
+    for spec in specs:
+        if r.has(spec.name):
+            if spec.name == "MAV_SYS_ID":
+                r.fail(spec.name, "is the vehicle's index + 1 (its position in the file)")
+            out[spec.name] = r.number(spec.name)
+            try:
+                ParamStore(specs, {spec.name: out[spec.name]})
+            except ParamError as exc:
+                r.fail(spec.name, str(exc).split(": ", 1)[-1])
+    try:
+        r.done()
+    except ConfigError as exc:
+        hint = "[sitl.params] keys are PX4 parameter names the bridge serves"
+        raise ConfigError(f"{exc}; {hint}") from None
+    return out
+
+
+def _sitl_endpoints(r: TableReader, config: FleetConfig) -> dict[str, SitlEndpoints]:
+    out = {}
+    for vid in config.ids:
+        if not r.has(vid):
+            continue
+        t = r.table(vid)
+        peer_text = t.raw("peer", None) if t.has("peer") else None
+        no_peer = isinstance(peer_text, str) and peer_text.strip().lower() == "none"
+        out[vid] = SitlEndpoints(
+            bind=_endpoint(t, "bind"),
+            peer=None if no_peer else _endpoint(t, "peer"),
+            no_peer=no_peer,
+            gcs_bind=_endpoint(t, "gcs_bind"),
+            gcs_peer=_endpoint(t, "gcs_peer"),
+        )
+        t.done()
+    try:
+        r.done()
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; [sitl.endpoints] tables are named by vehicle id") from None
     return out

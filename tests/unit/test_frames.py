@@ -78,3 +78,31 @@ def test_geodetic_scale():
     lat, lon, _ = frames.enu_to_geodetic(origin, [0.0, 1852.0, 0.0])
     assert math.isclose(lat, 1.0 / 60.0, rel_tol=1e-2)  # a nautical mile is ~1 arc minute
     assert lon == 0.0
+
+
+@given(st.tuples(finite, finite, finite, finite).filter(lambda q: np.linalg.norm(q) > 1e-3), vec3)
+def test_quat_rotate_matches_rotation_matrix_and_inverts(q, v):
+    q = np.asarray(q) / np.linalg.norm(q)
+    np.testing.assert_allclose(frames.quat_rotate(q, v), _rotation(q) @ np.asarray(v), atol=1e-6)
+    np.testing.assert_allclose(frames.world_to_body(q, frames.quat_rotate(q, v)), v, atol=1e-6)
+
+
+def test_heading_frame_known_values():
+    # Facing east (NED yaw 90 deg): body-forward is east, body-right is south.
+    fwd = frames.heading_frame_to_ned([1.0, 0.0, 0.5], math.pi / 2)
+    right = frames.heading_frame_to_ned([0.0, 1.0, 0.0], math.pi / 2)
+    np.testing.assert_allclose(fwd, [0.0, 1.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(right, [-1.0, 0.0, 0.0], atol=1e-12)
+
+
+@given(vec3, vec3)
+def test_local_frame_round_trip_and_origin(origin, p):
+    frame = frames.LocalFrame(origin)
+    np.testing.assert_allclose(frame.to_world(frame.to_ned(p)), p, atol=1e-6)
+    np.testing.assert_allclose(frame.to_ned(origin), [0.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_local_frame_known_value():
+    frame = frames.LocalFrame((1.0, 2.0, 0.0))
+    # 3 m east, 1 m north and 2 m up of the origin is NED (1, 3, -2).
+    np.testing.assert_allclose(frame.to_ned([4.0, 3.0, 2.0]), [1.0, 3.0, -2.0])
