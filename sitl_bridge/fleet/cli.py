@@ -39,12 +39,24 @@ def _parser() -> argparse.ArgumentParser:
         help="plain containment error (collision_avoidance = false)",
     )
     s.add_argument("--duration", type=float, help="stop after this many seconds")
+    _safety_switch(s)
 
     k = sub.add_parser("compare", help="PID vs ASMC vs SGASMC on one scenario and seed")
     k.add_argument("config", type=Path)
     k.add_argument("--out", type=Path, required=True)
     k.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
     k.add_argument("--duration", type=float, help="stop each run after this many seconds")
+    _safety_switch(k)
+
+    w = sub.add_parser(
+        "sweep", help="Monte Carlo: random draws flown plain, expanded and expanded + filter"
+    )
+    w.add_argument("config", type=Path)
+    w.add_argument("--runs", type=int, required=True, help="number of random draws")
+    w.add_argument("--out", type=Path, required=True, help="sweep directory to write")
+    w.add_argument("--duration", type=float, help="seconds per run (default [safety.sweep])")
+    w.add_argument("--scheduler", help="address of a running Dask scheduler (default: local)")
+    w.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
 
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
     n.add_argument("--leaders", type=int, required=True)
@@ -55,8 +67,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _safety_switch(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--safety",
+        choices=["cbf", "off"],
+        help="override [safety] filter (off = the paper's method alone)",
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return _COMMANDS[args.command](args)
     except ConfigError as exc:
@@ -87,6 +108,10 @@ def _load_for_run(args):
     from sitl_bridge.fleet.check import check_config
 
     config = load_fleet_config(args.config)
+    if getattr(args, "safety", None):
+        from sitl_bridge.fleet.sim import with_safety_filter
+
+        config = with_safety_filter(config, args.safety)
     sim, _ = check_config(config)
     if getattr(args, "plant", None):
         sim = dataclasses.replace(
@@ -120,6 +145,7 @@ def _sim(args) -> int:
         "plant": run.plant.value,
         "controller": run.controller.value,
         "collision_avoidance": run.collision_avoidance,
+        "safety_filter": run.safety_filter.value,
         "neighbour_feedforward": config.controller.neighbour_feedforward.value,
         "vehicles": len(config.vehicles),
         "wind_model": sim.wind.model.value,
@@ -162,6 +188,36 @@ def _compare(args) -> int:
     return 0
 
 
+def _sweep(args) -> int:
+    from sitl_bridge.fleet.sweep import run_sweep
+
+    if args.runs < 1:
+        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration must be > 0, got {args.duration:g}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    result = run_sweep(
+        args.config,
+        args.runs,
+        args.out,
+        duration_s=args.duration,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        command=" ".join(["fleet", *args.argv]),
+    )
+    for arm, a in result["arms"].items():
+        lo, hi = a["collision_rate_ci95"]
+        print(
+            f"{arm:>9}: {a['collisions']}/{a['runs']} runs below the safety distance "
+            f"(rate {a['collision_rate']:.4f}, 95% CI [{lo:.4f}, {hi:.4f}]), "
+            f"min separation {a['min_separation_m']['min']:.3f} m"
+        )
+    print(f"wrote {args.out}/ (sweep.json, report.md, plots, runs/*.toml)")
+    errors = sum(a["errors"] for a in result["arms"].values())
+    return 0 if result["arms"]["filtered"]["collisions"] == 0 and not errors else 1
+
+
 def _new(args) -> int:
     from sitl_bridge.fleet.generator import generate
 
@@ -186,7 +242,7 @@ def _new(args) -> int:
     return 0
 
 
-_COMMANDS = {"check": _check, "sim": _sim, "compare": _compare, "new": _new}
+_COMMANDS = {"check": _check, "sim": _sim, "compare": _compare, "sweep": _sweep, "new": _new}
 
 if __name__ == "__main__":
     raise SystemExit(main())

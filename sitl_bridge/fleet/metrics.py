@@ -11,6 +11,12 @@ Definitions (all over the recorded samples, position errors only, world ENU):
   (m/s^2 * s = m/s), Fig. 13's "control effort norm" integrated.
 - ``hull_inside_fraction``: fraction of (follower, sample) pairs after ``settle_s`` whose distance
   to the leaders' convex hull is below ``hull_tolerance_m``.
+- ``converge_time_s``: first sample time from which every follower's ||e_c|| stays below
+  ``converge_tolerance_m`` to the end of the run (None if it never settles).
+- ``safety_intervention_fraction``: fraction of (vehicle, sample) pairs where the safety filter
+  changed the command; ``safety_correction_mean_m_s2`` / ``_max_m_s2``: mean over those samples
+  and maximum of |a_sent - a_nominal|; ``safety_fallback_samples``: (vehicle, sample) pairs sent
+  the filter's infeasibility fallback.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from scipy.optimize import nnls
 from sitl_bridge.fleet.record import FlightRecord
 
 HULL_TOLERANCE_M = 0.05
+CONVERGE_TOLERANCE_M = 0.1
 
 
 def _trapezoid(values: np.ndarray, t: np.ndarray) -> float:
@@ -71,6 +78,32 @@ def hull_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return out
 
 
+def converge_time(record: FlightRecord, tolerance_m: float = CONVERGE_TOLERANCE_M):
+    """First time from which every follower's containment error stays below ``tolerance_m``."""
+    followers = ~record.is_leader
+    if not followers.any() or record.count == 0:
+        return None
+    worst = np.linalg.norm(record.error[:, followers, :3], axis=-1).max(axis=1)
+    outside = np.flatnonzero(worst >= tolerance_m)
+    if len(outside) == 0:
+        return float(record.t[0])
+    if outside[-1] == record.count - 1:
+        return None
+    return float(record.t[outside[-1] + 1])
+
+
+def safety_metrics(record: FlightRecord) -> dict:
+    """How often and how hard the safety filter changed commands (zeros when it was off)."""
+    hit = record.safety_intervened
+    correction = record.safety_correction
+    return {
+        "safety_intervention_fraction": float(hit.mean()) if hit.size else 0.0,
+        "safety_correction_mean_m_s2": float(correction[hit].mean()) if hit.any() else 0.0,
+        "safety_correction_max_m_s2": float(correction.max()) if correction.size else 0.0,
+        "safety_fallback_samples": int(record.safety_fallback.sum()),
+    }
+
+
 def compute_metrics(
     record: FlightRecord,
     *,
@@ -78,6 +111,7 @@ def compute_metrics(
     settle_s: float,
     airborne_m: float,
     hull_every_s: float = 0.2,
+    converge_tolerance_m: float = CONVERGE_TOLERANCE_M,
 ) -> dict:
     rec = record
     leaders = rec.is_leader
@@ -135,6 +169,8 @@ def compute_metrics(
         "max_tilt_deg": float(np.degrees(rec.tilt.max())),
         "max_wind_m_s": float(wind_speed.max()),
         "settle_s": settle_s,
+        "converge_time_s": converge_time(rec, converge_tolerance_m),
+        **safety_metrics(rec),
         "min_separation_series": per_sample,  # dropped before JSON; kept for plots
     }
 

@@ -181,3 +181,56 @@ def comparison(series: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     return _save(fig, path)
+
+
+def safety_interventions(record: FlightRecord, path: Path) -> Path:
+    """How hard the safety filter corrected each vehicle's command over the run."""
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    for i, vid in enumerate(record.ids):
+        ax.plot(
+            record.t, record.safety_correction[:, i], color=_colour(record, i), lw=0.7, label=vid
+        )
+    fallback = record.safety_fallback.any(axis=1)
+    if fallback.any():
+        ax.scatter(record.t[fallback], np.zeros(fallback.sum()), color="red", s=8, label="fallback")
+    ax.set(xlabel="t [s]", ylabel="|a_sent - a_nom| [m/s^2]", title="Safety filter corrections")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=5)
+    return _save(fig, path)
+
+
+def sweep_separation_histograms(
+    separations: dict[str, list[float]], safety_m: float, path: Path
+) -> Path:
+    """One histogram of per-run minimum separation per arm, the safety distance marked."""
+    arms = list(separations)
+    fig, axes = plt.subplots(len(arms), 1, figsize=(9, 2.4 * len(arms)), sharex=True)
+    axes = np.atleast_1d(axes)
+    values = [v for vs in separations.values() for v in vs if v is not None]
+    top = max(values) if values else 1.0
+    bins = np.linspace(0.0, max(top, 1.5 * safety_m), 60)
+    for ax, arm in zip(axes, arms, strict=True):
+        x = np.array([v for v in separations[arm] if v is not None])
+        below = int((x < safety_m).sum())
+        ax.hist(x, bins=bins, color="#2f7fd8" if below == 0 else "#c0392b", alpha=0.85)
+        ax.axvline(safety_m, color="red", ls="--", lw=0.9)
+        ax.set(ylabel="runs", title=f"{arm}: {below} of {len(x)} runs below {safety_m:g} m")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("minimum separation of the run [m]")
+    return _save(fig, path)
+
+
+def sweep_error_vs_intervention(points: list[tuple[float, float, float]], path: Path) -> Path:
+    """Filtered runs: intervention fraction vs containment error and vs the IAE it cost."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    if points:
+        x, err, cost = (np.array(c) for c in zip(*points, strict=True))
+        a.scatter(100 * x, err, s=6, alpha=0.6)
+        b.scatter(100 * x, cost, s=6, alpha=0.6)
+    a.set(xlabel="interventions [% of vehicle-samples]", ylabel="containment error RMS [m]")
+    b.set(xlabel="interventions [% of vehicle-samples]", ylabel="IAE filtered - expanded [m s]")
+    a.set_title("Filtered arm: error vs intervention")
+    b.set_title("Cost of the filter on the same draw")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    return _save(fig, path)

@@ -34,6 +34,12 @@ class FlightRecord:
     saturated: np.ndarray = field(init=False)
     wind: np.ndarray = field(init=False)
     tilt: np.ndarray = field(init=False)
+    safety_intervened: np.ndarray = field(init=False)
+    """(T, N) bool: the safety filter changed this vehicle's command at this sample."""
+    safety_correction: np.ndarray = field(init=False)
+    """(T, N) |a_sent - a_nominal| of the safety filter, m/s^2."""
+    safety_fallback: np.ndarray = field(init=False)
+    """(T, N) bool: the filter's QP was infeasible and its fallback was sent."""
 
     def __post_init__(self) -> None:
         t, n = self.capacity, len(self.ids)
@@ -51,6 +57,9 @@ class FlightRecord:
         self.saturated = np.zeros((t, n), dtype=bool)
         self.wind = np.zeros((t, n, 3))
         self.tilt = np.zeros((t, n))
+        self.safety_intervened = np.zeros((t, n), dtype=bool)
+        self.safety_correction = np.zeros((t, n))
+        self.safety_fallback = np.zeros((t, n), dtype=bool)
 
     def trimmed(self) -> FlightRecord:
         """A view holding only the filled samples."""
@@ -71,6 +80,9 @@ class FlightRecord:
             "saturated",
             "wind",
             "tilt",
+            "safety_intervened",
+            "safety_correction",
+            "safety_fallback",
         ):
             setattr(out, name, getattr(self, name)[: self.count])
         return out
@@ -114,6 +126,9 @@ class FlightRecord:
             "wind_y",
             "wind_z",
             "tilt",
+            "safety_intervened",
+            "safety_correction",
+            "safety_fallback",
         ]
         n = len(self.ids)
         rec = self.trimmed()
@@ -153,5 +168,8 @@ class FlightRecord:
                             *(f"{v:.5g}" for v in tail[k, i]),
                             int(rec.saturated[k, i]),
                             *(f"{v:.4g}" for v in last[k, i]),
+                            int(rec.safety_intervened[k, i]),
+                            f"{rec.safety_correction[k, i]:.4g}",
+                            int(rec.safety_fallback[k, i]),
                         ]
                     )

@@ -51,6 +51,8 @@ def write_run(
         plots.adaptive_gains(record, out / "gains.png"),
         plots.wind_profile(record, out / "wind.png"),
     ]
+    if metrics.get("safety_filter") == "cbf":
+        figures.append(plots.safety_interventions(record, out / "safety.png"))
     if series is not None:
         figures.append(
             plots.separation_plot(
@@ -77,6 +79,8 @@ def _report(config: FleetConfig, metrics: dict, figures: list[Path], title: str)
         f"{_fmt(metrics['min_separation_t_s'])} s) against a safety distance of {safety:g} m: "
         + ("no pair came closer." if ok else f"**{metrics['collisions']} pair-events below it.**"),
         "",
+        _safety_line(metrics),
+        "",
         "| metric | value |",
         "| --- | --- |",
     ]
@@ -91,6 +95,19 @@ def _report(config: FleetConfig, metrics: dict, figures: list[Path], title: str)
         "",
     ]
     return "\n".join(lines)
+
+
+def _safety_line(metrics: dict) -> str:
+    if metrics.get("safety_filter") != "cbf":
+        return "**Safety filter:** off (commands flown as the law computed them)."
+    fallback = metrics.get("safety_fallback_samples", 0)
+    return (
+        f"**Safety filter:** cbf, changed "
+        f"{100 * metrics.get('safety_intervention_fraction', 0.0):.2f} % of vehicle-samples, "
+        f"mean correction {_fmt(metrics.get('safety_correction_mean_m_s2'))} m/s² "
+        f"(max {_fmt(metrics.get('safety_correction_max_m_s2'))}), "
+        + ("never infeasible." if not fallback else f"**fallback sent on {fallback} samples.**")
+    )
 
 
 def _fmt(v) -> str:

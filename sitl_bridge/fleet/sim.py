@@ -1,9 +1,10 @@
 """``fleet sim``: the whole fleet in one process, physics and controllers in one loop.
 
 No sockets and no clocks: each 1/rate_hz step reads the plant, runs the *same*
-:class:`FormationContainmentController` the companions run, samples the wind and advances the
-plant. Followers see the leaders' last commands as their broadcast accelerations, one control
-step old, as they would over the mesh.
+:class:`FormationContainmentController` the companions run, passes its accelerations through the
+*same* :class:`SafetyFilter` (unless ``[safety] filter = "off"``), samples the wind and advances
+the plant. Followers see the leaders' last commands as their broadcast accelerations, one control
+step old, as they would over the mesh; what is broadcast is the filtered command.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from companion.config import ConfigError, ControllerKind, FleetConfig, build_graph, build_mission
 from companion.control.formation_containment import FleetState, FormationContainmentController
+from companion.control.safety import FilterKind, SafetyFilter, parse_safety_section
 from sitl_bridge.config import PlantKind, SimulationConfig
 from sitl_bridge.fleet.record import FlightRecord
 from sitl_bridge.world import build_plant, build_wind
@@ -44,6 +46,22 @@ class SimResult:
     plant: PlantKind
     controller: ControllerKind
     collision_avoidance: bool
+    safety_filter: FilterKind = FilterKind.OFF
+
+
+def build_safety_filter(config: FleetConfig) -> SafetyFilter | None:
+    """The fleet's safety filter, or None with ``[safety] filter = "off"``."""
+    settings = parse_safety_section(config)
+    if not settings.enabled:
+        return None
+    return SafetyFilter(settings, config.controller.limits, config.fleet.safety_distance_m)
+
+
+def with_safety_filter(config: FleetConfig, kind: FilterKind | str) -> FleetConfig:
+    """A copy of ``config`` whose ``[safety] filter`` is ``kind`` (the CLI's ``--safety``)."""
+    tables = dict(config.subsystem_tables)
+    tables["safety"] = {**tables.get("safety", {}), "filter": FilterKind(kind).value}
+    return dataclasses.replace(config, subsystem_tables=tables)
 
 
 def control_steps(config: FleetConfig, sim: SimulationConfig) -> int:
@@ -72,6 +90,7 @@ def simulate(
     graph = build_graph(config)
     mission = build_mission(config)
     controller = FormationContainmentController(graph, mission, section, kind=kind)
+    safety = build_safety_filter(config)
     plant = build_plant(config, sim, plant_kind)
     wind = build_wind(config, sim)
     rng = np.random.default_rng(sim.sim.seed)
@@ -89,6 +108,8 @@ def simulate(
     plant.armed = np.ones(n, dtype=bool)
     noise = sim.sim.state_noise_m
     has_tilt = hasattr(plant, "tilt")
+    agents = np.arange(n)
+    ages = np.zeros(n)  # in process every state is fresh
 
     wall_start = time.perf_counter()
     for k in range(steps + 1):
@@ -101,7 +122,12 @@ def simulate(
         state.yaw_rate[...] = plant.yaw_rate
         state.acceleration[...] = broadcast
         out = controller.step(t, state, dt)
-        broadcast[...] = out.command
+        acceleration, command = out.acceleration, out.command
+        if safety is not None:
+            acceleration, info = safety.filter(t, agents, state, ages, out.acceleration)
+            command = out.command.copy()
+            command[:, :3] = acceleration
+        broadcast[...] = command
         air = wind.sample(t, plant.position, plant.velocity)
 
         if k % record_every == 0:
@@ -115,21 +141,31 @@ def simulate(
             record.error[j] = out.error
             record.sigma[j] = out.sigma
             record.gains[j] = out.gains
-            record.command[j] = out.command
+            record.command[j] = command
             record.yaw_rate_command[j] = out.yaw_rate
             record.saturated[j] = out.saturated.any(axis=1)
             record.wind[j] = air
             if has_tilt:
                 record.tilt[j] = plant.tilt
+            if safety is not None:
+                record.safety_intervened[j] = info.intervened
+                record.safety_correction[j] = info.correction
+                record.safety_fallback[j] = info.infeasible
             record.count += 1
             if progress is not None:
                 progress(t, duration)
         if k == steps:
             break
-        plant.setpoint.acceleration = out.acceleration
+        plant.setpoint.acceleration = acceleration
         plant.setpoint.yaw_rate = out.yaw_rate
         plant.step(dt, air)
     wall = time.perf_counter() - wall_start
     return SimResult(
-        record.trimmed(), steps * dt, wall, plant_kind, kind, section.collision_avoidance
+        record.trimmed(),
+        steps * dt,
+        wall,
+        plant_kind,
+        kind,
+        section.collision_avoidance,
+        FilterKind.OFF if safety is None else FilterKind.CBF,
     )

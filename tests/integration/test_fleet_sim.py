@@ -14,7 +14,7 @@ from sitl_bridge.config import PlantKind, load_simulation_config
 from sitl_bridge.fleet.metrics import hull_distance
 from sitl_bridge.fleet.progress import ProgressBar
 from sitl_bridge.fleet.rundir import score
-from sitl_bridge.fleet.sim import RunOptions, simulate
+from sitl_bridge.fleet.sim import RunOptions, simulate, with_safety_filter
 from tests.conftest import PAPER, REPO
 
 CONTRACT_METRICS = {
@@ -47,8 +47,12 @@ def paper():
 
 @pytest.fixture(scope="module")
 def paper_runs(paper):
-    """The whole paper mission on the 6-DOF plant, with and without the expanded error."""
+    """The whole paper mission on the 6-DOF plant, with and without the expanded error.
+
+    These are the paper's claims, so the safety filter is off (paper.toml turns it on).
+    """
     cfg, sim = paper
+    cfg = with_safety_filter(cfg, "off")
     runs = {}
     for avoid in (True, False):
         run = simulate(cfg, sim, RunOptions(collision_avoidance=avoid))
@@ -191,3 +195,66 @@ def test_progress_bar_draws_only_on_a_terminal():
         bar.close()
     assert "100.0%" in tty.getvalue() and "#" in tty.getvalue()
     assert pipe.getvalue() == ""
+
+
+# --- the safety filter (issue 6) -----------------------------------------------------------
+
+
+def test_filter_off_flies_the_papers_method_unchanged(paper_runs):
+    """With [safety] filter = "off" the run is the pre-filter one: the same separations (values
+    recorded before the filter existed) and no filter trace in the record."""
+    expected = {True: 0.2620725868967306, False: 0.14267654319302003}
+    for avoid, (run, m) in paper_runs.items():
+        assert m["min_separation_m"] == pytest.approx(expected[avoid], abs=1e-9)
+        assert run.safety_filter.value == "off"
+        assert not run.record.safety_intervened.any() and not run.record.safety_correction.any()
+        assert m["safety_intervention_fraction"] == 0.0
+
+
+@pytest.fixture(scope="module")
+def filtered_runs(paper):
+    """paper.toml as shipped (filter on), with and without the expanded error."""
+    cfg, sim = paper
+    out = {}
+    for avoid, duration in ((True, None), (False, 20.0)):
+        run = simulate(cfg, sim, RunOptions(collision_avoidance=avoid, duration_s=duration))
+        out[avoid] = (run, score(run.record, cfg, sim.sim.settle_s, sim.sim.airborne_altitude_m))
+    return out
+
+
+def test_with_the_filter_the_paper_mission_keeps_its_results(paper_runs, filtered_runs):
+    run, m = filtered_runs[True]
+    _, off = paper_runs[True]
+    assert run.safety_filter.value == "cbf"
+    assert m["collisions"] == 0 and m["min_separation_m"] >= 0.25  # safety 0.2 + margin 0.05
+    assert m["hull_inside_fraction"] == 1.0 and m["containment_error_rms_m"] < 0.02
+    assert m["iae"] < 1.25 * off["iae"]
+    assert 0.0 < m["safety_intervention_fraction"] < 0.1 and m["safety_fallback_samples"] == 0
+
+
+def test_with_the_filter_even_the_plain_error_keeps_the_safety_distance(paper, filtered_runs):
+    cfg, _ = paper
+    run, m = filtered_runs[False]
+    assert m["collisions"] == 0 and m["min_separation_m"] >= cfg.fleet.safety_distance_m
+    early = run.record.t < 5.0
+    assert run.record.safety_intervened[early].any()  # the crossing of Figs. 8a/9a was averted
+
+
+def test_fleet_sim_safety_switch_and_what_the_run_directory_shows(tmp_path):
+    on, off = tmp_path / "on", tmp_path / "off"
+    proc = _fleet("sim", str(PAPER), "--no-avoidance", "--duration", "6", "--out", str(on))
+    assert proc.returncode == 0, proc.stderr
+    proc = _fleet(
+        "sim", str(PAPER), "--no-avoidance", "--safety", "off", "--duration", "6", "--out", str(off)
+    )
+    assert proc.returncode == 1, proc.stderr  # the paper's crossing, below the safety distance
+    m_on = json.loads((on / "metrics.json").read_text())
+    m_off = json.loads((off / "metrics.json").read_text())
+    assert (m_on["safety_filter"], m_off["safety_filter"]) == ("cbf", "off")
+    assert m_on["safety_intervention_fraction"] > 0 and m_off["safety_intervention_fraction"] == 0
+    with (on / "states.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert any(r["safety_intervened"] == "1" and float(r["safety_correction"]) > 0 for r in rows)
+    assert (on / "safety.png").stat().st_size > 10_000 and not (off / "safety.png").exists()
+    assert "**Safety filter:** cbf" in (on / "report.md").read_text()
+    assert "**Safety filter:** off" in (off / "report.md").read_text()

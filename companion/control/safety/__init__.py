@@ -1,0 +1,9 @@
+"""Certified separation: a barrier-function filter on every vehicle's acceleration command.
+
+See ``docs/safety.md`` for the math, the margins and what they assume.
+"""
+
+from companion.control.safety.filter import SafetyFilter, SafetyInfo
+from companion.control.safety.settings import FilterKind, SafetySettings, parse_safety_section
+
+__all__ = ["FilterKind", "SafetyFilter", "SafetyInfo", "SafetySettings", "parse_safety_section"]

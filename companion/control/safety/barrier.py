@@ -1,0 +1,142 @@
+"""Second-order barrier constraints between each controlled vehicle and every vehicle it hears.
+
+States are the lag-free predicted ones of :mod:`companion.control.safety.lag` (y'' = u). For a
+pair with relative state (y, y') and keep-out radius R(t),
+
+    h = |y|^2 - R^2,    psi1 = h' + k1 h,    psi2 = psi1' + k2 psi1 = h'' + (k1 + k2) h' + k1 k2 h
+
+with h'' = 2|y'|^2 + 2 y.(u_i - u_j) - 2 R'^2 (R'' = 0). Keeping psi2 >= 0 under the worst case
+of the stated error bounds keeps psi1 >= 0 and then h >= 0 (docs/safety.md). The condition is
+linear in the own command: each row reads ``n . u_i >= -bound`` with n the unit vector from the
+other vehicle to this one, i.e. ``A u <= b`` with ``A = -n`` and ``b = bound``.
+
+Three kinds of others: cooperating vehicles (heard recently, running the same filter) enforce
+``1 - share`` of the pair's constraint themselves; non-cooperating heard vehicles are assumed to
+keep their broadcast acceleration; silent vehicles are balls around their last known position
+growing at ``silent_speed_m_s``, kept clear of entirely by this vehicle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.control.safety.settings import SafetySettings
+
+
+@dataclass(frozen=True)
+class PairRows:
+    """Constraint rows of every (own vehicle, other vehicle) pair, shaped (k, N, ...)."""
+
+    normal: np.ndarray
+    """(k, N, 3) unit vector from the other's centre to this vehicle's."""
+    bound: np.ndarray
+    """(k, N) b of ``-normal . u <= b``: minus the acceleration this vehicle owes along normal."""
+    considered: np.ndarray
+    """(k, N) bool: the pair is in the problem (heard, not landed, within the radius, not self)."""
+    h: np.ndarray
+    """(k, N) barrier value |y|^2 - R^2, m^2 (inf where not considered)."""
+    silent: np.ndarray
+    """(N,) bool: vehicles treated as silent obstacles this step."""
+
+
+@dataclass(frozen=True)
+class Fleet:
+    """What the rows are built from, every vehicle in config order."""
+
+    flat_position: np.ndarray
+    """(N, 3) y = p + T v as last heard."""
+    flat_velocity: np.ndarray
+    """(N, 3) y' = v + T a as last heard."""
+    position: np.ndarray
+    """(N, 3) p as last heard (centre of a silent vehicle's ball)."""
+    command: np.ndarray
+    """(N, 3) last broadcast commands (y'' of each vehicle while its state ages)."""
+    ages: np.ndarray
+    """(N,) age of each state, s."""
+    landed: np.ndarray
+    """(N,) bool: declared landed, no longer an obstacle."""
+    cooperative: np.ndarray
+    """(N,) bool: runs this filter (takes its share of every pair)."""
+
+
+def pair_rows(
+    settings: SafetySettings,
+    keep_out_m: float,
+    command_change_m_s2: float,
+    own: np.ndarray,
+    fleet: Fleet,
+) -> PairRows:
+    """All rows at once, vectorised over own vehicles and others.
+
+    Heard states are extrapolated over their age with their broadcast commands; how far the true
+    acceleration may have moved from the broadcast meanwhile (``command_change_m_s2``, zero for
+    the own vehicles, whose commands are known) widens the keep-out radius and the velocity bound.
+    """
+    s = settings
+    delta = s.disturbance_m_s2
+    ages = fleet.ages
+    n = len(ages)
+    cmd = fleet.command if np.isfinite(fleet.command).all() else np.nan_to_num(fleet.command)
+    aged = bool(ages.any())
+    y, y_dot = fleet.flat_position, fleet.flat_velocity
+    if aged:  # extrapolate every state to now with its broadcast command
+        y = y + y_dot * ages[:, None] + 0.5 * cmd * (ages**2)[:, None]
+        y_dot = y_dot + cmd * ages[:, None]
+    heard = np.isfinite(y).all(axis=1) & np.isfinite(y_dot).all(axis=1) & ~fleet.landed
+    heard &= np.isfinite(ages)
+    silent = heard & (ages > s.silent_after_s)
+    any_silent = bool(silent.any())
+    mine, mine_dot = y[own], y_dot[own]  # the asking vehicles are never silent to themselves
+    if any_silent:  # a ball around where it was last heard, not moving, growing
+        y = np.where(silent[:, None], fleet.position, y)
+        y_dot = np.where(silent[:, None], 0.0, y_dot)
+
+    p = mine[:, None, :] - y[None]
+    v = mine_dot[:, None, :] - y_dot[None]
+    radius = keep_out_m  # an array only when ages or silence widen it pair by pair
+    err_v = 0.0
+    growth = 0.0
+    if aged:
+        change = np.full(n, command_change_m_s2)
+        change[own] = 0.0
+        stale = np.where(silent, 0.0, ages)
+        err_j = np.where(silent, 0.0, change + delta)
+        radius = radius + 0.5 * (err_j * stale**2)[None] + 0.5 * delta * (ages[own] ** 2)[:, None]
+        err_v = (err_j * stale)[None] + delta * ages[own][:, None]
+    if any_silent:
+        growth = np.where(silent, s.silent_speed_m_s, 0.0)[None]
+        radius = radius + np.where(silent, s.silent_speed_m_s * ages, 0.0)[None]
+
+    dist = np.sqrt(np.einsum("knd,knd->kn", p, p))
+    tiny = dist < 1e-9
+    safe_dist = np.where(tiny, 1e-9, dist)
+    normal = p / safe_dist[..., None]
+    if tiny.any():  # coincident centres: separate along x, the lower index towards -x
+        order = np.where(own[:, None] < np.arange(n)[None], -1.0, 1.0)
+        normal[tiny] = 0.0
+        normal[..., 0] = np.where(tiny, order, normal[..., 0])
+
+    h = dist**2 - radius**2
+    h_dot = 2.0 * np.einsum("knd,knd->kn", p, v) - 2.0 * safe_dist * err_v
+    speed = np.sqrt(np.einsum("knd,knd->kn", v, v))
+    rest = 2.0 * np.maximum(speed - err_v, 0.0) ** 2
+    if any_silent:
+        h_dot = h_dot - 2.0 * radius * growth
+        rest = rest - 2.0 * growth**2 - 2.0 * safe_dist * np.where(silent, delta, 2.0 * delta)
+    else:
+        rest = rest - 4.0 * delta * safe_dist
+    c = rest + (s.k1 + s.k2) * h_dot + s.k1 * s.k2 * h
+
+    takes_all = silent | ~fleet.cooperative
+    share = np.where(takes_all, 1.0, s.share)[None] if takes_all.any() else s.share
+    bound = share * c / (2.0 * safe_dist)
+    keeps_course = heard & ~silent & ~fleet.cooperative  # its broadcast acceleration is assumed
+    if keeps_course.any():
+        along = np.einsum("knd,nd->kn", normal, cmd)
+        bound = bound - np.where(keeps_course[None], along, 0.0)
+
+    not_self = own[:, None] != np.arange(n)[None]
+    considered = heard[None] & not_self & (dist - (radius - keep_out_m) <= s.radius_m)
+    return PairRows(normal, bound, considered, np.where(considered, h, np.inf), silent)

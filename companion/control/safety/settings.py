@@ -1,0 +1,104 @@
+"""The ``[safety]`` table: which filter runs and the margins its guarantee rests on.
+
+Every vehicle of a fleet reads the same file, so every vehicle runs the same filter with the same
+margins; that is what lets a pair split the responsibility for staying apart (see
+``docs/safety.md``). ``[safety.sweep]`` belongs to the Monte Carlo study and is validated by
+``sitl_bridge.fleet.sweep_config``; it is only skipped here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+from companion.config.reader import ConfigError, TableReader
+from companion.config.schema import FleetConfig
+
+
+class FilterKind(StrEnum):
+    CBF = "cbf"
+    """High-order control barrier functions solved as a small QP on every command."""
+    OFF = "off"
+    """Commands go to the autopilot as the law computed them (the paper's method alone)."""
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """Margins and gains of the separation filter; defaults measured on the 6-DOF plant."""
+
+    filter: FilterKind = FilterKind.CBF
+    """``cbf`` filters every command; ``off`` passes commands through untouched."""
+    k1: float = 4.0
+    """Class-K gain of the first barrier level psi1 = h' + k1 h, 1/s (how fast a pair may close)."""
+    k2: float = 8.0
+    """Class-K gain of the second level psi1' + k2 psi1 >= 0, 1/s (how late braking may start)."""
+    detour_gain: float = 1.0
+    """Fraction of the acceleration a barrier blocks that is turned to the vehicle's right
+    (horizontal, across the line to the blocker): pairs pass instead of stalling nose to nose."""
+    stall_speed_m_s: float = 0.3
+    """Below this speed a blocked vehicle counts as stalled and detours (see ``detour_gain``)."""
+    share: float = 0.5
+    """Fraction of a cooperating pair's constraint each vehicle enforces (1 = each takes it all)."""
+    margin_m: float = 0.05
+    """Distance kept on top of ``fleet.safety_distance_m`` for sampling and model error, m."""
+    disturbance_m_s2: float = 0.75
+    """Bound on each vehicle's acceleration error against the model (wind, drag, lag shape)."""
+    actuation_delay_s: float = 0.05
+    """Dead time theta of the autopilot's horizontal acceleration response, s."""
+    actuation_lag_s: float = 0.08
+    """First-order time constant T of that response after the dead time, s."""
+    actuation_delay_z_s: float = 0.03
+    """Dead time of the vertical response (thrust acts without tilting first), s."""
+    actuation_lag_z_s: float = 0.0
+    """First-order time constant of the vertical response, s."""
+    silent_after_s: float = 0.5
+    """State age beyond which a vehicle counts as silent (an obstacle, no longer cooperating)."""
+    silent_speed_m_s: float = 6.0
+    """Speed at which a silent vehicle's uncertainty ball grows (its autopilot's limit), m/s."""
+    radius_m: float = 6.0
+    """Vehicles farther than this (predicted centre distance) are not considered, m."""
+    polygon_sides: int = 16
+    """Sides of the inscribed polygon replacing the horizontal acceleration circle in the QP."""
+
+    @property
+    def enabled(self) -> bool:
+        return self.filter is FilterKind.CBF
+
+
+def parse_safety_section(config: FleetConfig) -> SafetySettings:
+    """``[safety]`` of a fleet file -> :class:`SafetySettings`; one-line ConfigError on bad keys."""
+    r = TableReader(config.subsystem_tables.get("safety", {}), "safety")
+    d = SafetySettings()
+    kind = r.string("filter", d.filter.value, choices=[k.value for k in FilterKind])
+    out = SafetySettings(
+        filter=FilterKind(kind),
+        k1=r.number("k1", d.k1, positive=True, maximum=100.0),
+        k2=r.number("k2", d.k2, positive=True, maximum=100.0),
+        detour_gain=r.number("detour_gain", d.detour_gain, non_negative=True, maximum=10.0),
+        stall_speed_m_s=r.number("stall_speed_m_s", d.stall_speed_m_s, positive=True),
+        share=r.number("share", d.share, positive=True, maximum=1.0),
+        margin_m=r.number("margin_m", d.margin_m, non_negative=True),
+        disturbance_m_s2=r.number("disturbance_m_s2", d.disturbance_m_s2, non_negative=True),
+        actuation_delay_s=_seconds(r, "actuation_delay_s", d.actuation_delay_s),
+        actuation_lag_s=_seconds(r, "actuation_lag_s", d.actuation_lag_s),
+        actuation_delay_z_s=_seconds(r, "actuation_delay_z_s", d.actuation_delay_z_s),
+        actuation_lag_z_s=_seconds(r, "actuation_lag_z_s", d.actuation_lag_z_s),
+        silent_after_s=r.number("silent_after_s", d.silent_after_s, positive=True),
+        silent_speed_m_s=r.number("silent_speed_m_s", d.silent_speed_m_s, non_negative=True),
+        radius_m=r.number("radius_m", d.radius_m, positive=True),
+        polygon_sides=r.integer("polygon_sides", d.polygon_sides, minimum=8, maximum=64),
+    )
+    if r.has("sweep"):
+        r.raw("sweep")  # the Monte Carlo study's own table (sitl_bridge.fleet.sweep_config)
+    r.done()
+    floor = config.fleet.safety_distance_m + out.margin_m
+    if out.radius_m <= floor:
+        raise ConfigError(
+            f"safety.radius_m: must exceed safety_distance_m + margin_m ({floor:g} m), "
+            f"got {out.radius_m:g}"
+        )
+    return out
+
+
+def _seconds(r: TableReader, name: str, default: float) -> float:
+    return r.number(name, default, non_negative=True, maximum=1.0)
