@@ -109,7 +109,12 @@ def simulate(
     noise = sim.sim.state_noise_m
     has_tilt = hasattr(plant, "tilt")
     agents = np.arange(n)
-    ages = np.zeros(n)  # in process every state is fresh
+    # The filter sees what a companion hears: every state one control step old (the mesh
+    # delivers the previous tick's packets), aged dt. With fresh states it would certify less
+    # than a real fleet needs and the sim would flatter it (docs/safety.md).
+    heard = FleetState.zeros(n)
+    ages = np.full(n, dt)
+    first = True
 
     wall_start = time.perf_counter()
     for k in range(steps + 1):
@@ -124,10 +129,16 @@ def simulate(
         out = controller.step(t, state, dt)
         acceleration, command = out.acceleration, out.command
         if safety is not None:
-            acceleration, info = safety.filter(t, agents, state, ages, out.acceleration)
+            if first:
+                _copy_state(heard, state)
+                first = False
+            heard.acceleration[...] = broadcast
+            acceleration, info = safety.filter(t, agents, heard, ages, out.acceleration)
             command = out.command.copy()
             command[:, :3] = acceleration
         broadcast[...] = command
+        if safety is not None:
+            _copy_state(heard, state)
         air = wind.sample(t, plant.position, plant.velocity)
 
         if k % record_every == 0:
@@ -169,3 +180,10 @@ def simulate(
         section.collision_avoidance,
         FilterKind.OFF if safety is None else FilterKind.CBF,
     )
+
+
+def _copy_state(target: FleetState, source: FleetState) -> None:
+    target.position[...] = source.position
+    target.velocity[...] = source.velocity
+    target.yaw[...] = source.yaw
+    target.yaw_rate[...] = source.yaw_rate

@@ -33,7 +33,8 @@ class SweepSettings:
     region_m: tuple[float, float, float, float] = (-2.5, 2.5, -2.5, 2.5)
     """[x_min, x_max, y_min, y_max] of the ground area the vehicles start from, ENU m."""
     min_spacing_m: float = 0.4
-    """Smallest centre distance between two starting vehicles, m."""
+    """Smallest centre distance between two starting vehicles, m (default in a fleet file: twice
+    ``fleet.safety_distance_m``, so no run starts in collision)."""
     leader_start: LeaderStart = LeaderStart.CONFIGURED
     """Where leaders start: near their configured positions, or anywhere in the region."""
     leader_jitter_m: float = 0.3
@@ -69,8 +70,8 @@ def parse_sweep_section(config: FleetConfig) -> SweepSettings:
     region = r.vector("region_m", 4, list(d.region_m))
     if region[0] >= region[1] or region[2] >= region[3]:
         r.fail("region_m", f"expected [x_min, x_max, y_min, y_max] with min < max, got {region}")
-    spacing = r.number("min_spacing_m", d.min_spacing_m, positive=True)
     safety_m = config.fleet.safety_distance_m
+    spacing = r.number("min_spacing_m", 2.0 * safety_m, positive=True)
     if spacing <= safety_m:
         r.fail(
             "min_spacing_m",

@@ -38,7 +38,9 @@ def test_sweep_section_defaults_and_one_line_errors(paper):
     config, _ = paper
     assert parse_sweep_section(config).duration_s == 25.0
     data = minimal_fleet()
-    assert parse_sweep_section(parse_fleet_config(data)) == SweepSettings()
+    defaults = parse_sweep_section(parse_fleet_config(data))
+    safety_m = parse_fleet_config(data).fleet.safety_distance_m
+    assert defaults == SweepSettings(min_spacing_m=2.0 * safety_m)
     bad = [
         ({"region_m": [1, 0, 0, 1]}, "safety.sweep.region_m: expected [x_min, x_max"),
         ({"min_spacing_m": 0.2}, "safety.sweep.min_spacing_m: must exceed"),

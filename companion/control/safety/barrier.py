@@ -99,12 +99,14 @@ def pair_rows(
     err_v = 0.0
     growth = 0.0
     if aged:
-        change = np.full(n, command_change_m_s2)
-        change[own] = 0.0
-        stale = np.where(silent, 0.0, ages)
-        err_j = np.where(silent, 0.0, change + delta)
-        radius = radius + 0.5 * (err_j * stale**2)[None] + 0.5 * delta * (ages[own] ** 2)[:, None]
-        err_v = (err_j * stale)[None] + delta * ages[own][:, None]
+        # Row r knows only its own vehicle's commands: everyone else's may have moved since
+        # their broadcast, including the other rows' vehicles of a batched (simulator) call.
+        change = np.full((len(own), n), command_change_m_s2)
+        change[np.arange(len(own)), own] = 0.0
+        stale = np.where(silent, 0.0, ages)[None]
+        err_j = np.where(silent[None], 0.0, change + delta)
+        radius = radius + 0.5 * err_j * stale**2 + 0.5 * delta * (ages[own] ** 2)[:, None]
+        err_v = err_j * stale + delta * ages[own][:, None]
     if any_silent:
         growth = np.where(silent, s.silent_speed_m_s, 0.0)[None]
         radius = radius + np.where(silent, s.silent_speed_m_s * ages, 0.0)[None]
