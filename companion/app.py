@@ -20,7 +20,7 @@ from pathlib import Path
 
 from companion.bus import OperatorBus, parse_mqtt_section
 from companion.bus.messages import Command, CommandKind
-from companion.clock import MissionClock
+from companion.clock import MissionClock, Pacer
 from companion.config import (
     ConfigError,
     FleetConfig,
@@ -30,6 +30,7 @@ from companion.config import (
     load_fleet_config,
 )
 from companion.control.formation_containment import FormationContainmentController
+from companion.control.safety import SafetyFilter, parse_safety_section
 from companion.flight import FlightDirector, FlightError, FlightPhase, TakeoverRefused
 from companion.frames import LocalFrame
 from companion.link.connection import MavlinkConnection
@@ -90,35 +91,60 @@ class Companion:
         vehicle = config.vehicle(options.vehicle)
         url = parse_link_url(options.mavlink or vehicle.mavlink_url)
         graph, mission = build_graph(config), build_mission(config)
-        controller = FormationContainmentController(graph, mission, config.controller,
-                                                    agents=[vehicle.index])
+        controller = FormationContainmentController(
+            graph, mission, config.controller, agents=[vehicle.index]
+        )
         clock = MissionClock(lockstep=options.lockstep)
         system_id = vehicle.index + 1
         async with contextlib.AsyncExitStack() as stack:
             link = await stack.enter_async_context(
-                MavlinkConnection(url, system_id, signing_key=self.settings.signing_key))
-            ap = Px4Autopilot(link, target_system=system_id, fleet_origin=config.fleet.origin,
-                              local_frame=_known_local_frame(self.settings, vehicle))
-            director = FlightDirector(ap, self.settings, clock, mission.duration_s,
-                                      config.controller.rate_hz)
+                MavlinkConnection(url, system_id, signing_key=self.settings.signing_key)
+            )
+            ap = Px4Autopilot(
+                link,
+                target_system=system_id,
+                fleet_origin=config.fleet.origin,
+                local_frame=_known_local_frame(self.settings, vehicle),
+            )
+            ap.pacer = Pacer(lockstep=options.lockstep)
+            director = FlightDirector(
+                ap, self.settings, clock, mission.duration_s, config.controller.rate_hz
+            )
             mesh = None
             if len(config.vehicles) > 1:
-                mesh = await stack.enter_async_context(MeshNode(
-                    config, vehicle.id, clock=director.mission_time, settings=self.mesh_settings))
+                mesh = await stack.enter_async_context(
+                    MeshNode(
+                        config, vehicle.id, clock=director.mission_time, settings=self.mesh_settings
+                    )
+                )
             policy = None
             if mesh is not None and vehicle.role is Role.FOLLOWER:
                 policy = DegradationPolicy.for_vehicle(config, vehicle.id, self.mesh_settings)
             recorder = self._recorder(stack)
-            loop = ControlLoop(index=vehicle.index, n_vehicles=len(config.vehicles),
-                               controller=controller, autopilot=ap, director=director,
-                               rate_hz=config.controller.rate_hz, lockstep=options.lockstep,
-                               mesh=mesh, policy=policy, recorder=recorder)
+            loop = ControlLoop(
+                index=vehicle.index,
+                n_vehicles=len(config.vehicles),
+                controller=controller,
+                autopilot=ap,
+                director=director,
+                rate_hz=config.controller.rate_hz,
+                lockstep=options.lockstep,
+                mesh=mesh,
+                policy=policy,
+                recorder=recorder,
+                safety=_safety_filter(config),
+            )
             mqtt = parse_mqtt_section(config)
             bus = None
             if mqtt is not None:
                 bus = await stack.enter_async_context(OperatorBus(mqtt, config, vehicle.id))
             self.autopilot, self.director, self.loop, self.mesh, self.bus = (
-                ap, director, loop, mesh, bus)
+                ap,
+                director,
+                loop,
+                mesh,
+                bus,
+            )
             return await self._supervise(mission, policy)
 
     def _recorder(self, stack: contextlib.AsyncExitStack) -> FlightRecorder | None:
@@ -129,8 +155,9 @@ class Companion:
         if not settings.enabled:
             return None
         kwargs = {} if self.options.log_dir is None else {"directory": self.options.log_dir}
-        recorder = FlightRecorder.for_vehicle(self.config, self.options.vehicle, settings,
-                                              **kwargs)
+        recorder = FlightRecorder.for_vehicle(
+            self.config, self.options.vehicle, settings, extra_columns=SAFETY_COLUMNS, **kwargs
+        )
         stack.enter_context(recorder)
         return recorder
 
@@ -144,17 +171,25 @@ class Companion:
         result = EXIT_OK
         try:
             async with asyncio.TaskGroup() as tg:
-                helpers = [tg.create_task(ap.receive()), tg.create_task(_heartbeats(ap)),
-                           tg.create_task(loop.run()), tg.create_task(self._events())]
+                helpers = [
+                    tg.create_task(ap.receive()),
+                    tg.create_task(_heartbeats(ap)),
+                    tg.create_task(loop.run()),
+                    tg.create_task(self._events()),
+                ]
                 if self.bus is not None:
-                    helpers += [tg.create_task(self._telemetry()),
-                                tg.create_task(self._commands(mission, policy))]
+                    helpers += [
+                        tg.create_task(self._telemetry()),
+                        tg.create_task(self._commands(mission, policy)),
+                    ]
                 flight = tg.create_task(director.run())
                 stopped = tg.create_task(stop.wait())
                 await asyncio.wait({flight, stopped}, return_when=asyncio.FIRST_COMPLETED)
                 if stopped.done() and not flight.done():
-                    log.warning("signal received: handing the vehicle to %s",
-                                self.settings.on_shutdown.value)
+                    log.warning(
+                        "signal received: handing the vehicle to %s",
+                        self.settings.on_shutdown.value,
+                    )
                     flight.cancel()
                     with contextlib.suppress(Exception):
                         await asyncio.wait_for(director.shutdown(), 5.0)
@@ -177,8 +212,9 @@ class Companion:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     running.remove_signal_handler(sig)
         if self.loop is not None and self.loop.recorder is not None:
-            self.loop.recorder.event(self.director.mission_time() or math.nan, "exit",
-                                     f"code {result}")
+            self.loop.recorder.event(
+                self.director.mission_time() or math.nan, "exit", f"code {result}"
+            )
         return result
 
     async def _events(self) -> None:
@@ -197,8 +233,11 @@ class Companion:
             async for event in self.mesh.events():
                 log.info("mesh: %s %s", event.vehicle, event.kind.value)
                 if recorder is not None:
-                    recorder.event(self.director.mission_time() or math.nan,
-                                   f"mesh_{event.kind.value}", event.vehicle)
+                    recorder.event(
+                        self.director.mission_time() or math.nan,
+                        f"mesh_{event.kind.value}",
+                        event.vehicle,
+                    )
 
         async with asyncio.TaskGroup() as tg:
             tg.create_task(phases())
@@ -262,6 +301,17 @@ class Companion:
             mission.formation.switch_to(command.formation, at)
 
 
+SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback")
+"""Recorder columns written from the safety filter's verdict each step."""
+
+
+def _safety_filter(config: FleetConfig) -> SafetyFilter | None:
+    settings = parse_safety_section(config)
+    if not settings.enabled or len(config.vehicles) < 2:
+        return None
+    return SafetyFilter(settings, config.controller.limits, config.fleet.safety_distance_m)
+
+
 def _known_local_frame(settings: LinkSettings, vehicle) -> LocalFrame | None:
     if settings.local_frame is LocalFrameRule.SHARED:
         return LocalFrame()
@@ -283,13 +333,18 @@ def build_companion(options: CompanionOptions) -> Companion:
     parse_link_url(options.mavlink or vehicle.mavlink_url)
     mesh_settings = parse_mesh_section(config)
     if mesh_settings.key_is_default and len(config.vehicles) > 1 and not _all_loopback(config):
-        raise ConfigError("mesh: no [mesh] key or key_file: the built-in development key is "
-                          "only allowed when every mesh address is on loopback (SITL)")
+        raise ConfigError(
+            "mesh: no [mesh] key or key_file: the built-in development key is "
+            "only allowed when every mesh address is on loopback (SITL)"
+        )
     parse_mqtt_section(config)
     parse_recorder_section(config)
+    parse_safety_section(config)
     return Companion(config, parse_link_section(config), mesh_settings, options)
 
 
 def _all_loopback(config: FleetConfig) -> bool:
-    return all(v.mesh_address[0].startswith("127.") or v.mesh_address[0] == "localhost"
-               for v in config.vehicles)
+    return all(
+        v.mesh_address[0].startswith("127.") or v.mesh_address[0] == "localhost"
+        for v in config.vehicles
+    )

@@ -12,6 +12,7 @@ over the radio: each companion evaluates it locally, so all of them must read th
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 
@@ -54,3 +55,51 @@ class MissionClock:
         if self.start_at_monotonic is not None:
             return time.monotonic() - self.start_at_monotonic
         return None
+
+
+class Pacer:
+    """How the flight sequence waits between its checks, and how its timeouts count.
+
+    Lockstep: one answered control tick per wait (the control loop calls :meth:`ticked` right
+    after sending each answer), and timeouts count simulated seconds — so every command the
+    sequence sends leaves between the same two ticks in every run, which is what makes a
+    lockstep fleet deterministic. A wall-clock bound still ends a wait if the simulation
+    stalls. Realtime: a short sleep, timeouts in wall seconds.
+    """
+
+    def __init__(self, lockstep: bool, poll_s: float = 0.02, stall_factor: float = 20.0) -> None:
+        import asyncio
+
+        self.lockstep = lockstep
+        self.poll_s = poll_s
+        self.stall_factor = stall_factor
+        self._tick = asyncio.Event()
+        self._sim_now = 0.0
+
+    def ticked(self, autopilot_s: float) -> None:
+        self._sim_now = autopilot_s
+        self._tick.set()
+
+    def now(self) -> float:
+        return self._sim_now if self.lockstep else time.monotonic()
+
+    async def pause(self) -> None:
+        import asyncio
+
+        if not self.lockstep:
+            await asyncio.sleep(self.poll_s)
+            return
+        self._tick.clear()
+        # If the simulation stalls, deadlines fall back to their wall-clock bound.
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._tick.wait(), 1.0)
+
+    def deadline(self, timeout_s: float) -> tuple[float, float]:
+        """(deadline on :meth:`now`, wall-clock bound)."""
+        wall = time.monotonic() + (
+            timeout_s * self.stall_factor + 30.0 if self.lockstep else timeout_s
+        )
+        return self.now() + timeout_s, wall
+
+    def expired(self, deadline: tuple[float, float]) -> bool:
+        return self.now() >= deadline[0] or time.monotonic() >= deadline[1]

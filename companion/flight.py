@@ -15,7 +15,7 @@ from enum import StrEnum
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.clock import MissionClock
+from companion.clock import MissionClock, Pacer
 from companion.link.px4 import Px4Autopilot, Px4Mode
 from companion.link.url import LinkError
 from companion.settings import COM_OBL_RC_ACT, AutopilotAction, LinkSettings, StartRule
@@ -61,8 +61,11 @@ class FlightDirector:
         clock: MissionClock,
         duration_s: float,
         control_rate_hz: float,
+        pacer: Pacer | None = None,
     ) -> None:
         self.ap = autopilot
+        self.pacer = pacer or autopilot.pacer
+        autopilot.pacer = self.pacer
         self.settings = settings
         self.clock = clock
         self.duration_s = duration_s
@@ -71,6 +74,9 @@ class FlightDirector:
         self.events: asyncio.Queue[str] = asyncio.Queue()
         self._start_request = asyncio.Event()
         self._operator: asyncio.Queue[AutopilotAction | str] = asyncio.Queue()
+        self.setup_done = asyncio.Event()
+        """Streams and parameters are set: the control loop may start answering lockstep ticks
+        (until then the bridge's clock waits, so setup lands on the same tick in every run)."""
 
     def _enter(self, phase: FlightPhase, why: str = "") -> None:
         if phase is not self.phase:
@@ -111,7 +117,8 @@ class FlightDirector:
         if self.ap.telemetry.armed:
             raise TakeoverRefused(
                 f"autopilot is armed in {self.ap.telemetry.mode.name}: not taking over a vehicle "
-                "already flying (its own failsafe keeps it); restart once it has landed")
+                "already flying (its own failsafe keeps it); restart once it has landed"
+            )
         rate = self.settings.stream_rate_hz or self.control_rate_hz
         for msg_id, hz in (
             (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
@@ -135,9 +142,10 @@ class FlightDirector:
             echoed = await self.ap.set_param("COM_OF_LOSS_T", self.settings.offboard_loss_timeout_s)
             if echoed is None or abs(echoed - self.settings.offboard_loss_timeout_s) > 1e-3:
                 raise FlightError(f"autopilot did not take COM_OF_LOSS_T (read back {echoed})")
-        deadline = time.monotonic() + self.settings.health_timeout_s
+        self.setup_done.set()
+        deadline = self.pacer.deadline(self.settings.health_timeout_s)
         while self.ap.state is None or not self._healthy():
-            if time.monotonic() > deadline:
+            if self.pacer.expired(deadline):
                 if self.ap.local_frame is None:
                     missing = "GPS_GLOBAL_ORIGIN (where its local frame sits)"
                 else:
@@ -152,7 +160,7 @@ class FlightDirector:
                     mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
                     retries=1,
                 )
-            await asyncio.sleep(0.05)
+            await self.pacer.pause()
 
     def _healthy(self) -> bool:
         status = self.ap.telemetry.sys_status
@@ -168,6 +176,8 @@ class FlightDirector:
         lead = self.settings.arm_lead_s
         if rule is StartRule.AUTOPILOT_CLOCK:
             self.clock.start_at_autopilot_s = self.settings.start_at_s
+        elif rule is StartRule.IMMEDIATE and self.pacer.lockstep:
+            self.clock.start_at_autopilot_s = self.pacer.now() + lead
         elif rule is StartRule.IMMEDIATE:
             self.clock.start_at_monotonic = time.monotonic() + lead
         else:
@@ -211,11 +221,13 @@ class FlightDirector:
                 action = None
             if action is not None:
                 await self._operator_action(action)
-            await asyncio.sleep(0.02)
+            await self.pacer.pause()
 
     async def _left_offboard(self) -> bool:
         """True if the autopilot stays out of OFFBOARD for a moment (not a heartbeat glitch)."""
-        await asyncio.sleep(0.3)
+        deadline = self.pacer.deadline(0.3)
+        while not self.pacer.expired(deadline):
+            await self.pacer.pause()
         return self.ap.telemetry.mode is not Px4Mode.OFFBOARD
 
     async def _operator_action(self, action) -> None:
@@ -239,6 +251,6 @@ class FlightDirector:
         if self.ap.telemetry.armed and self.phase not in (FlightPhase.DONE,):
             await self._hand_over(self.settings.on_shutdown, "shutdown")
 
-    async def _until(self, predicate, poll: float = 0.01) -> None:
+    async def _until(self, predicate) -> None:
         while not predicate():
-            await asyncio.sleep(poll)
+            await self.pacer.pause()

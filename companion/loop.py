@@ -15,6 +15,7 @@ the setpoint, the mesh broadcast and the flight-recorder row.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from companion.control.formation_containment import (
     FleetState,
     FormationContainmentController,
 )
+from companion.control.safety import SafetyFilter, SafetyInfo
 from companion.flight import FlightDirector, FlightPhase
 from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
 from companion.mesh import HealthFlags, MeshNode, VehicleState
@@ -48,6 +50,7 @@ class LoopStep:
     ages: np.ndarray
     degradation: DegradationDecision | None
     latency_s: float
+    safety: SafetyInfo | None = None
 
 
 @dataclass
@@ -59,6 +62,10 @@ class LoopStats:
     """Commands the last-line check replaced by a keep-alive (should stay 0)."""
     lockstep_mesh_waits_timed_out: int = 0
     """Ticks computed before every neighbour's previous-tick state arrived."""
+    safety_interventions: int = 0
+    """Ticks on which the safety filter changed the command."""
+    safety_fallbacks: int = 0
+    """Ticks on which no command met every barrier (least-violation fallback)."""
     latencies_s: deque = field(default_factory=lambda: deque(maxlen=5000))
     """State arrival -> setpoint sent, last 5000 ticks."""
     compute_s: deque = field(default_factory=lambda: deque(maxlen=5000))
@@ -73,11 +80,21 @@ class LoopStats:
 
 
 class ControlLoop:
-    def __init__(self, *, index: int, n_vehicles: int, controller: FormationContainmentController,
-                 autopilot: Px4Autopilot, director: FlightDirector, rate_hz: float,
-                 lockstep: bool, mesh: MeshNode | None = None,
-                 policy: DegradationPolicy | None = None,
-                 recorder: FlightRecorder | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        index: int,
+        n_vehicles: int,
+        controller: FormationContainmentController,
+        autopilot: Px4Autopilot,
+        director: FlightDirector,
+        rate_hz: float,
+        lockstep: bool,
+        mesh: MeshNode | None = None,
+        policy: DegradationPolicy | None = None,
+        recorder: FlightRecorder | None = None,
+        safety: SafetyFilter | None = None,
+    ) -> None:
         self.index = index
         self.controller = controller
         self.ap = autopilot
@@ -87,11 +104,15 @@ class ControlLoop:
         self.mesh = mesh
         self.policy = policy
         self.recorder = recorder
+        self.safety = safety
         self.stats = LoopStats()
         self.last: LoopStep | None = None
         self._state = FleetState.zeros(n_vehicles)
         self._ages = np.full(n_vehicles, np.inf)
         self._fresh = np.zeros(n_vehicles, dtype=bool)
+        self._landed = np.zeros(n_vehicles, dtype=bool)
+        self._cooperative = np.zeros(n_vehicles, dtype=bool)
+        self._own = np.array([index])
         self._limits = controller.section.limits
         self._last_desired: np.ndarray | None = None
         self._degradation_landing = False
@@ -101,6 +122,9 @@ class ControlLoop:
         next_tick = time.monotonic()
         while True:
             if self.lockstep:
+                # No answer before setup is done: the bridge's clock waits meanwhile, so every
+                # parameter and stream request lands before the first tick, in every run.
+                await self.director.setup_done.wait()
                 own = await self.ap.next_state(last_ms, timeout=5.0)
                 if own is None:
                     continue
@@ -117,6 +141,7 @@ class ControlLoop:
                     continue
             last_ms = own.time_boot_ms
             await self._tick(own)
+            self.director.pacer.ticked(own.time_boot_ms / 1000.0)
 
     async def _tick(self, own: OwnState) -> None:
         started = time.monotonic()
@@ -128,22 +153,45 @@ class ControlLoop:
                 self.stats.lockstep_mesh_waits_timed_out += 1
             self._gather(own)
 
-        output, decision = None, None
+        output, decision, safety = None, None, None
         if phase is FlightPhase.FLYING and t is not None:
             output, decision = self._fly(t, own)
         acceleration = np.zeros(3) if output is None else output.acceleration[0]
         yaw_rate = 0.0 if output is None else float(output.yaw_rate[0])
         acceleration, yaw_rate = self._last_line(acceleration, yaw_rate)
+        if output is not None and self.safety is not None:
+            acceleration, safety = self._filter(t, acceleration)
         self.ap.send_acceleration(acceleration, yaw_rate, own.time_boot_ms)
         latency = time.monotonic() - own.received_monotonic
 
-        command = np.zeros(4) if output is None else output.command[0]
+        command = np.zeros(4) if output is None else output.command[0].copy()
+        command[:3] = acceleration  # what was sent: neighbours' feed-forward and safety model
         self._state.acceleration[self.index] = command
         if self.mesh is not None and t is not None:
-            self.mesh.send(VehicleState(t, own.position, own.velocity, own.yaw, own.yaw_rate,
-                                        tuple(command), self._flags(phase, decision)))
-        step = LoopStep(t if t is not None else float("nan"), own.time_boot_ms, phase, own,
-                        acceleration, yaw_rate, output, self._ages.copy(), decision, latency)
+            self.mesh.send(
+                VehicleState(
+                    t,
+                    own.position,
+                    own.velocity,
+                    own.yaw,
+                    own.yaw_rate,
+                    tuple(command),
+                    self._flags(phase, decision),
+                )
+            )
+        step = LoopStep(
+            t if t is not None else float("nan"),
+            own.time_boot_ms,
+            phase,
+            own,
+            acceleration,
+            yaw_rate,
+            output,
+            self._ages.copy(),
+            decision,
+            latency,
+            safety,
+        )
         self.last = step
         self.stats.ticks += 1
         self.stats.latencies_s.append(latency)
@@ -155,7 +203,9 @@ class ControlLoop:
         """Fleet state: neighbours from the mesh, own row from the autopilot."""
         s, i = self._state, self.index
         if self.mesh is not None:
-            snap = self.mesh.snapshot()
+            t = self.director.mission_time()
+            until = t - 0.5 * self.dt if (self.lockstep and t is not None) else None
+            snap = self.mesh.snapshot(until=until)
             f = snap.fleet
             s.position[:], s.velocity[:] = f.position, f.velocity
             s.yaw[:], s.yaw_rate[:] = f.yaw, f.yaw_rate
@@ -164,9 +214,34 @@ class ControlLoop:
             s.acceleration[i] = own_command
             self._ages[:] = snap.ages
             self._fresh[:] = snap.fresh
+            for k, flags in enumerate(snap.flags):
+                self._landed[k] = bool(flags & HealthFlags.LANDED) and not flags & HealthFlags.ARMED
+                self._cooperative[k] = bool(flags & HealthFlags.MISSION_ACTIVE)
         s.position[i], s.velocity[i] = own.position, own.velocity
         s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
         self._ages[i], self._fresh[i] = 0.0, True
+
+    def _filter(self, t: float, acceleration: np.ndarray) -> tuple[np.ndarray, SafetyInfo]:
+        """Every vehicle heard within the radius, the lost ones as growing balls (docs/safety.md).
+
+        The own row's broadcast command is still last tick's (what the actuation model needs).
+        """
+        landed = self._landed.copy()
+        landed[self.index] = False
+        safe, info = self.safety.filter(
+            t,
+            self._own,
+            self._state,
+            self._ages,
+            acceleration[None, :],
+            landed=landed,
+            cooperative=self._cooperative,
+        )
+        if info.intervened[0]:
+            self.stats.safety_interventions += 1
+        if info.infeasible[0]:
+            self.stats.safety_fallbacks += 1
+        return safe[0], info
 
     def _fly(self, t: float, own: OwnState):
         decision = None
@@ -177,8 +252,9 @@ class ControlLoop:
             output = self.controller.step(t, self._state, self.dt)
             self._last_desired = output.desired[0].copy()
             return output, decision
-        target = np.array(decision.hold_target if decision.hold_target is not None
-                          else (*own.position, own.yaw))
+        target = np.array(
+            decision.hold_target if decision.hold_target is not None else (*own.position, own.yaw)
+        )
         output = self.controller.hold_step(self._state, target[None, :], self.dt)
         if decision.action is DegradationAction.LAND and not self._degradation_landing:
             self._degradation_landing = True
@@ -210,15 +286,40 @@ class ControlLoop:
         own = step.own
         degradation = "" if step.degradation is None else step.degradation.action.value
         loop_ms = 1e3 * step.latency_s
+        info = step.safety
+        extra = (
+            (0, 0.0, 0)
+            if info is None
+            else (int(info.intervened[0]), float(info.correction[0]), int(info.infeasible[0]))
+        )
         if step.output is not None:
-            row = StepRecord.from_output(step.mission_time, step.phase.value, own.position,
-                                         own.velocity, own.yaw, own.yaw_rate, step.output,
-                                         ages=step.ages, degradation=degradation,
-                                         loop_ms=loop_ms)
+            row = StepRecord.from_output(
+                step.mission_time,
+                step.phase.value,
+                own.position,
+                own.velocity,
+                own.yaw,
+                own.yaw_rate,
+                step.output,
+                ages=step.ages,
+                degradation=degradation,
+                loop_ms=loop_ms,
+                extra=extra,
+            )
+            row = dataclasses.replace(row, command=(*step.acceleration, row.command[3]))
         else:
-            row = StepRecord(step.mission_time, step.phase.value, own.position, own.velocity,
-                             own.yaw, own.yaw_rate, ages=step.ages, degradation=degradation,
-                             loop_ms=loop_ms)
+            row = StepRecord(
+                step.mission_time,
+                step.phase.value,
+                own.position,
+                own.velocity,
+                own.yaw,
+                own.yaw_rate,
+                ages=step.ages,
+                degradation=degradation,
+                loop_ms=loop_ms,
+                extra=extra,
+            )
         self.recorder.record(row)
 
     def _last_line(self, acc: np.ndarray, yaw_rate: float) -> tuple[np.ndarray, float]:

@@ -104,8 +104,9 @@ def parse_link_section(config: FleetConfig) -> LinkSettings:
         land_at_end=r.boolean("land_at_end", d.land_at_end),
         stream_rate_hz=r.number("stream_rate_hz", None, positive=True, maximum=500.0),
         signing_key=_signing_key(r, config),
-        local_frame=LocalFrameRule(r.string("local_frame", d.local_frame.value,
-                                            choices=[x.value for x in LocalFrameRule])),
+        local_frame=LocalFrameRule(
+            r.string("local_frame", d.local_frame.value, choices=[x.value for x in LocalFrameRule])
+        ),
     )
     r.done()
     return settings

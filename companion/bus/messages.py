@@ -145,8 +145,9 @@ def parse_command(
         if formation not in formations:
             known = ", ".join(formations)
             raise CommandError(f"formation: unknown {formation[:32]!r} ({known})", cid, echo)
-    at_unix = _optional_time(data, "at_unix", cid, echo, lo=received_unix - 60.0,
-                             hi=received_unix + 86_400.0)
+    at_unix = _optional_time(
+        data, "at_unix", cid, echo, lo=received_unix - 60.0, hi=received_unix + 86_400.0
+    )
     at_s = _optional_time(data, "at_s", cid, echo, lo=0.0, hi=1e7)
     return Command(kind, cid, formation, fleet_wide, received_unix, at_unix, at_s)
 
@@ -157,8 +158,9 @@ def _optional_time(data, key, cid, echo, *, lo: float, hi: float) -> float | Non
         return None
     value = data[key]
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise CommandError(f"{key}: expected a number of seconds, got {_json_kind(value)}",
-                           cid, echo)
+        raise CommandError(
+            f"{key}: expected a number of seconds, got {_json_kind(value)}", cid, echo
+        )
     if not lo <= float(value) <= hi:
         raise CommandError(f"{key}: {value} is out of range [{lo:.0f}, {hi:.0f}]", cid, echo)
     return float(value)

@@ -201,9 +201,6 @@ def _vehicles(tables: list[TableReader], mesh: MeshSection) -> tuple[VehicleEntr
         url = r.string("mavlink", f"udpin:0.0.0.0:{PX4_SITL_COMPANION_PORT + index}")
         _check_mavlink_url(r, url)
         mesh_addr = _mesh_address(r, mesh, index)
-        for key in ("sitl", "mqtt", "link"):  # per-vehicle tables read by other subsystems
-            if r.has(key):
-                r.raw(key)
         r.done()
         out.append(VehicleEntry(vid, role, neighbours, initial, index, url, mesh_addr))  # type: ignore[arg-type]
     ports = {}

@@ -253,4 +253,3 @@ class FormationContainmentController:
             gains=self.law.gains.copy(),
             saturated=saturated,
         )
-

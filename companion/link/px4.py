@@ -19,6 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import frames
+from companion.clock import Pacer
 from companion.link.connection import MavlinkConnection
 from companion.link.url import LinkError
 
@@ -133,9 +134,13 @@ def yaw_rate_from_attitude(att) -> float:
 class Px4Autopilot:
     """Talks to one PX4 over a :class:`MavlinkConnection`; run :meth:`receive` as a task."""
 
-    def __init__(self, link: MavlinkConnection, target_system: int,
-                 fleet_origin: frames.GeodeticOrigin | None = None,
-                 local_frame: frames.LocalFrame | None = None) -> None:
+    def __init__(
+        self,
+        link: MavlinkConnection,
+        target_system: int,
+        fleet_origin: frames.GeodeticOrigin | None = None,
+        local_frame: frames.LocalFrame | None = None,
+    ) -> None:
         """``local_frame`` known up front (shared mocap frame, or the configured spawn point);
         otherwise it is learnt from GPS_GLOBAL_ORIGIN against ``fleet_origin``."""
         self.link = link
@@ -151,6 +156,8 @@ class Px4Autopilot:
         self._heartbeat_seen = asyncio.Event()
         self._state: OwnState | None = None
         self._learn_frame = local_frame is None
+        self.pacer = Pacer(lockstep=False)
+        """Replaced by the companion's shared pacer (lockstep: waits count ticks)."""
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -321,8 +328,8 @@ class Px4Autopilot:
     async def set_mode(self, mode: Px4Mode, timeout: float = 3.0) -> bool:
         """Ask for a mode and confirm it from the heartbeat (the ack alone proves nothing)."""
         main, sub = mode.value
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        deadline = self.pacer.deadline(timeout)
+        while not self.pacer.expired(deadline):
             if self.telemetry.mode is mode:
                 return True
             await self.command(
@@ -332,9 +339,7 @@ class Px4Autopilot:
                 sub,
                 retries=1,
             )
-            if await self._wait_for(
-                lambda: self.telemetry.mode is mode, min(1.2, max(0.0, deadline - time.monotonic()))
-            ):
+            if await self._wait_for(lambda: self.telemetry.mode is mode, 1.2):
                 return True
         return self.telemetry.mode is mode
 
@@ -349,11 +354,11 @@ class Px4Autopilot:
         return await self._wait_for(lambda: not self.telemetry.armed, timeout)
 
     async def _wait_for(self, predicate, timeout: float) -> bool:
-        end = time.monotonic() + timeout
+        deadline = self.pacer.deadline(timeout)
         while not predicate():
-            if time.monotonic() >= end:
+            if self.pacer.expired(deadline):
                 return False
-            await asyncio.sleep(0.02)
+            await self.pacer.pause()
         return True
 
     async def request_interval(self, message_id: int, rate_hz: float) -> int | None:

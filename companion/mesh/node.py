@@ -185,6 +185,7 @@ class _Peer:
         "index",
         "last",
         "last_mono",
+        "previous",
         "received",
         "restarts",
         "status",
@@ -198,6 +199,8 @@ class _Peer:
         self.status = NeighbourStatus.PENDING
         self.window = ReplayWindow(window)
         self.last: MeshPacket | None = None
+        self.previous: MeshPacket | None = None
+        """The packet ``last`` replaced: what a lockstep tick uses when ``last`` is too new."""
         self.last_mono = 0.0
         self.received = 0
         self.first_seq = 0
@@ -445,6 +448,8 @@ class MeshNode:
         ring[self._latency_n % len(ring)] = (time.time_ns() - pkt.wall_ns) * 1e-6
         self._latency_n += 1
         if peer.last is None or pkt.mission_time >= peer.last.mission_time:
+            if peer.last is not None and pkt.mission_time > peer.last.mission_time:
+                peer.previous = peer.last
             peer.last = pkt
             peer.last_mono = time.monotonic()
         if peer.status is not NeighbourStatus.ALIVE:
@@ -527,8 +532,13 @@ class MeshNode:
         """Ids of the vehicles currently declared lost."""
         return frozenset(p.id for p in self._others if p.status is NeighbourStatus.LOST)
 
-    def snapshot(self, own: VehicleState | None = None) -> MeshSnapshot:
-        """Fleet state for the control law, ages and masks; evaluates losses first."""
+    def snapshot(self, own: VehicleState | None = None, until: float | None = None) -> MeshSnapshot:
+        """Fleet state for the control law, ages and masks; evaluates losses first.
+
+        ``until`` (lockstep): use each vehicle's newest state stamped no later than this mission
+        time, so whether a neighbour's current-tick packet has already arrived cannot change
+        what the law sees (docs/lockstep.md, determinism).
+        """
         now = self._update_losses()
         mono = time.monotonic()
         n = len(self._peers)
@@ -553,6 +563,13 @@ class MeshNode:
                 continue
             lost[k] = peer.status is NeighbourStatus.LOST
             p = peer.last
+            if (
+                until is not None
+                and p is not None
+                and p.mission_time > until + _STAMP_EPS
+                and peer.previous is not None
+            ):
+                p = peer.previous
             if p is None:
                 continue
             pos[k], vel[k], yaw[k], yaw_rate[k], acc[k] = (
@@ -563,7 +580,15 @@ class MeshNode:
                 p.command,
             )
             flags[k] = p.flags
-            ages[k] = self._age(peer, now, mono)
+            ages[k] = (
+                self._age(peer, now, mono)
+                if p is peer.last
+                else (
+                    max(0.0, now - p.mission_time)
+                    if now is not None
+                    else self._age(peer, now, mono)
+                )
+            )
             known[k] = True
         return MeshSnapshot(
             now, FleetState(pos, vel, yaw, yaw_rate, acc), ages, known, lost, tuple(flags)

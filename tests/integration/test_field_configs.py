@@ -30,8 +30,13 @@ def _install(tmp_path, source):
 
 
 def _check(path):
-    return subprocess.run([sys.executable, "-m", "sitl_bridge.fleet.cli", "check", str(path)],
-                          capture_output=True, text=True, timeout=120, cwd=REPO)
+    return subprocess.run(
+        [sys.executable, "-m", "sitl_bridge.fleet.cli", "check", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
 
 
 @pytest.mark.parametrize("source", FIELD, ids=[p.name for p in FIELD])

@@ -10,8 +10,12 @@ NOW = 1_800_000_000.0
 
 
 def _parse(body):
-    return parse_command(json.dumps(body).encode(), formations=("square", "tetrahedron"),
-                         fleet_wide=True, received_unix=NOW)
+    return parse_command(
+        json.dumps(body).encode(),
+        formations=("square", "tetrahedron"),
+        fleet_wide=True,
+        received_unix=NOW,
+    )
 
 
 def test_start_may_carry_a_wall_clock_instant():

@@ -95,8 +95,9 @@ def test_operator_formation_switch_replans_smoothly():
     h = 1e-5
     for t in np.linspace(11.5, 14.5, 31):  # C1 through the re-planned blend
         lo, hi = sched.evaluate(t - h), sched.evaluate(t + h)
-        np.testing.assert_allclose((hi.position - lo.position) / (2 * h),
-                                   sched.evaluate(t).velocity, atol=1e-4)
+        np.testing.assert_allclose(
+            (hi.position - lo.position) / (2 * h), sched.evaluate(t).velocity, atol=1e-4
+        )
     sched2 = m.FormationSchedule(["L1"], [a, b])
     sched2.switch_to("b", 5.0)  # before the planned switch: it replaces it
     assert [f.start_s for f in sched2.formations] == [0.0, 5.0]
