@@ -58,6 +58,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", help="address of a running Dask scheduler (default: local)")
     w.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
 
+    from sitl_bridge.fleet import sitl_cli
+
+    sitl_cli.add_parser(sub)
+
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
     n.add_argument("--leaders", type=int, required=True)
     n.add_argument("--followers", type=int, required=True)
@@ -242,7 +246,20 @@ def _new(args) -> int:
     return 0
 
 
-_COMMANDS = {"check": _check, "sim": _sim, "compare": _compare, "sweep": _sweep, "new": _new}
+def _sitl(args) -> int:
+    from sitl_bridge.fleet import sitl_cli
+
+    return sitl_cli.run(args)
+
+
+_COMMANDS = {
+    "check": _check,
+    "sim": _sim,
+    "compare": _compare,
+    "sweep": _sweep,
+    "sitl": _sitl,
+    "new": _new,
+}
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -63,28 +63,17 @@ class FlightRecord:
 
     def trimmed(self) -> FlightRecord:
         """A view holding only the filled samples."""
+        return self._with(lambda series: series[: self.count], self.count)
+
+    def select(self, mask: np.ndarray) -> FlightRecord:
+        """A copy holding only the filled samples where ``mask`` (over ``count``) is true."""
+        return self._with(lambda series: series[: self.count][mask], int(np.count_nonzero(mask)))
+
+    def _with(self, take, count: int) -> FlightRecord:
         out = FlightRecord.__new__(FlightRecord)
-        out.ids, out.roles, out.capacity, out.count = self.ids, self.roles, self.count, self.count
-        for name in (
-            "t",
-            "position",
-            "velocity",
-            "yaw",
-            "yaw_rate",
-            "desired",
-            "error",
-            "sigma",
-            "gains",
-            "command",
-            "yaw_rate_command",
-            "saturated",
-            "wind",
-            "tilt",
-            "safety_intervened",
-            "safety_correction",
-            "safety_fallback",
-        ):
-            setattr(out, name, getattr(self, name)[: self.count])
+        out.ids, out.roles, out.capacity, out.count = self.ids, self.roles, count, count
+        for name in SERIES:
+            setattr(out, name, take(getattr(self, name)))
         return out
 
     @property
@@ -173,3 +162,25 @@ class FlightRecord:
                             int(rec.safety_fallback[k, i]),
                         ]
                     )
+
+
+SERIES = (
+    "t",
+    "position",
+    "velocity",
+    "yaw",
+    "yaw_rate",
+    "desired",
+    "error",
+    "sigma",
+    "gains",
+    "command",
+    "yaw_rate_command",
+    "saturated",
+    "wind",
+    "tilt",
+    "safety_intervened",
+    "safety_correction",
+    "safety_fallback",
+)
+"""Every per-sample array of a :class:`FlightRecord`, in declaration order."""

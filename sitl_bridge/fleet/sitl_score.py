@@ -1,0 +1,116 @@
+"""Score a ``fleet sitl`` run and set it beside ``fleet sim`` on the same fleet file.
+
+The SITL metrics are computed from the bridge's ground truth with the same definitions as the
+in-process runner (``sitl_bridge/fleet/metrics.py``); the table of both says how far the real
+processes (UDP, the emulated PX4's streams and modes, one control step of mesh delay, the
+companions' own clocks) move the numbers from the idealised loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sitl_bridge.config import load_simulation_config
+from sitl_bridge.fleet.ground_truth import load_bridge_states, merge_flight_logs, record_from_truth
+from sitl_bridge.fleet.metrics import separation
+from sitl_bridge.fleet.rundir import _fmt, score, write_run
+from sitl_bridge.fleet.sim import RunOptions, simulate
+from sitl_bridge.fleet.sitl import EXIT_OK, EXIT_PROCESS, EXIT_SAFETY, SitlRun, mission_offset_s
+
+COMPARED = (
+    "min_separation_m",
+    "collisions",
+    "containment_error_rms_m",
+    "tracking_error_rms_m",
+    "iae",
+    "control_effort",
+    "hull_inside_fraction",
+    "max_gain",
+)
+
+
+def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
+    """Write the run directory; returns (metrics, exit status)."""
+    config, out = run.config, run.options.out
+    sim = load_simulation_config(config)
+    truth = load_bridge_states(out / "bridge" / "states.csv", config.ids)
+    offset = mission_offset_s(config)
+    record = record_from_truth(config, truth, offset)
+    flight_logs = {}
+    for vid, child in run.children.items():
+        csvs = sorted(
+            p
+            for p in child.flight_log_dir.glob(f"{vid}-*.csv")
+            if not p.name.endswith(".events.csv")
+        )
+        if csvs:
+            flight_logs[vid] = csvs[-1]
+    merge_flight_logs(record, flight_logs)
+    # Errors are scored over the mission (as fleet sim does); separation over the whole flight,
+    # landing included, since that is where a real fleet can still touch.
+    flight = record.select(record.t >= -1.0)
+    record = record.select((record.t >= 0.0) & (record.t <= config.mission.duration_s))
+    metrics = score(record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+    min_sep, pair, t_min, events, _ = separation(
+        flight, config.fleet.safety_distance_m, sim.sim.airborne_altitude_m
+    )
+    if np.isfinite(min_sep):
+        metrics.update(
+            min_separation_m=float(min_sep),
+            min_separation_pair=list(pair or ()),
+            min_separation_t_s=t_min,
+            collisions=events,
+        )
+    completed = flight.t[-1] >= config.mission.duration_s - 1.0 if flight.count else False
+    if not completed:
+        run.failures.append(
+            f"mission not completed: ground truth ends at t = "
+            f"{record.t[-1] if record.count else float('nan'):.1f} s"
+        )
+    details = {
+        "sim_time_s": float(record.t[-1] - record.t[0]) if record.count else 0.0,
+        "wall_time_s": run.wall_s,
+        "real_time_factor": (float(record.t[-1] - record.t[0]) / run.wall_s)
+        if run.wall_s
+        else None,
+        "clock": "lockstep" if run.options.lockstep else "realtime",
+        "plant": "six_dof",
+        "controller": config.controller.kind.value,
+        "collision_avoidance": config.controller.collision_avoidance,
+        "vehicles": len(config.vehicles),
+        "failures": list(run.failures),
+    }
+    if compare_with_sim:
+        reference = simulate(config, sim, RunOptions())
+        ref = score(reference.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+        ref.pop("min_separation_series", None)
+        details["fleet_sim"] = {k: ref[k] for k in COMPARED}
+    written = write_run(out, config, record, metrics, title="fleet sitl", details=details)
+    if compare_with_sim:
+        with (out / "report.md").open("a") as fh:
+            fh.write(_comparison_table(written))
+    if written["collisions"] > 0:
+        run.failures.append(
+            f"{written['collisions']} pair-event(s) below {config.fleet.safety_distance_m:g} m"
+        )
+    written["failures"] = list(run.failures)
+    if any("companion" in f or "bridge" in f for f in run.failures):
+        status = EXIT_PROCESS if not any("pair-event" in f for f in run.failures) else EXIT_SAFETY
+    else:
+        status = EXIT_OK if not run.failures else EXIT_SAFETY
+    return written, status
+
+
+def _comparison_table(m: dict) -> str:
+    ref = m.get("fleet_sim", {})
+    lines = [
+        "",
+        "## fleet sitl vs fleet sim (same fleet file)",
+        "",
+        "| metric | fleet sitl | fleet sim |",
+        "| --- | --- | --- |",
+    ]
+    for key in COMPARED:
+        lines.append(f"| `{key}` | {_fmt(m.get(key))} | {_fmt(ref.get(key))} |")
+    lines.append("")
+    return "\n".join(lines)
