@@ -14,11 +14,13 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $@
 
-## demo: the paper's scenario in process, then the controller comparison.
+## demo: the paper's scenario in process, the controller comparison, then the whole fleet as
+## real processes (one sitl-bridge, eight companions, lockstep) scored against the in-process run.
 demo: setup
 	$(BIN)/fleet check configs/paper.toml
 	$(BIN)/fleet sim configs/paper.toml --out $(RUN)/paper-sim
 	$(BIN)/fleet compare configs/paper.toml --out $(RUN)/paper-compare
+	$(BIN)/fleet sitl configs/paper.toml --out $(RUN)/paper-sitl
 
 lint: setup
 	$(BIN)/ruff check .

@@ -43,6 +43,9 @@ class SitlOptions:
     """Simulated time advancing with the companions (deterministic) or the wall clock."""
     mqtt_url: str | None = None
     """Operator broker for every companion (overrides ``[mqtt] url``)."""
+    overrides: tuple[tuple[str, str, object], ...] = ()
+    """(section, key, value) set in the fleet file every process reads, e.g.
+    ``("controller", "collision_avoidance", False)`` or ``("safety", "filter", "off")``."""
     kill: tuple[tuple[str, float], ...] = ()
     """(vehicle, mission time): SIGKILL that vehicle's companion then (failure tests)."""
     wall_timeout_s: float | None = None
@@ -70,17 +73,20 @@ class SitlRun:
     wall_s: float = 0.0
 
 
-def effective_config(source: Path, out: Path, mqtt_url: str | None) -> Path:
-    """The fleet file the processes read: the source, or a copy with overrides in ``out``.
+def effective_config(
+    source: Path, out: Path, overrides: tuple[tuple[str, str, object], ...] = ()
+) -> Path:
+    """The fleet file the processes read: the source, or a copy with ``overrides`` in ``out``.
 
     Relative secret paths are made absolute so the copy reads the same keys.
     """
-    if mqtt_url is None:
+    if not overrides:
         return source
     from sitl_bridge.fleet.sweep_toml import dumps
 
     data = tomllib.loads(source.read_text())
-    data.setdefault("mqtt", {})["url"] = mqtt_url
+    for section, key, value in overrides:
+        data.setdefault(section, {})[key] = value
     for table in (
         data.get("mesh", {}),
         data.get("mqtt", {}),
@@ -92,7 +98,8 @@ def effective_config(source: Path, out: Path, mqtt_url: str | None) -> Path:
             if not path.is_absolute():
                 table[key] = str((source.parent / path).resolve())
     target = out / "fleet.toml"
-    target.write_text(dumps(data, header=f"fleet sitl: {source} with [mqtt] url = {mqtt_url}"))
+    changed = ", ".join(f"[{section}] {key} = {value!r}" for section, key, value in overrides)
+    target.write_text(dumps(data, header=f"fleet sitl: {source} with {changed}"))
     return target
 
 
@@ -272,7 +279,10 @@ def ports_in_use(config: FleetConfig, bind_base_port: int) -> list[str]:
 
 def start_run(config_path: Path, options: SitlOptions) -> SitlRun:
     options.out.mkdir(parents=True, exist_ok=True)
-    path = effective_config(config_path, options.out, options.mqtt_url)
+    overrides = options.overrides
+    if options.mqtt_url is not None:
+        overrides = (*overrides, ("mqtt", "url", options.mqtt_url))
+    path = effective_config(config_path, options.out, overrides)
     config = load_fleet_config(path)
     mission_offset_s(config)
     known = set(config.ids)

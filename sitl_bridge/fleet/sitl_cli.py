@@ -22,6 +22,19 @@ def add_parser(sub) -> None:
     clock.add_argument("--realtime", action="store_true", help="follow the wall clock")
     s.add_argument("--mqtt", metavar="URL", help="operator broker for every companion")
     s.add_argument(
+        "--controller", choices=["sgasmc", "asmc", "pid"], help="override [controller] kind"
+    )
+    s.add_argument(
+        "--no-avoidance",
+        action="store_true",
+        help="plain containment error (collision_avoidance = false)",
+    )
+    s.add_argument(
+        "--safety",
+        choices=["cbf", "off"],
+        help="override [safety] filter (off = the paper's method alone)",
+    )
+    s.add_argument(
         "--kill",
         action="append",
         default=[],
@@ -48,6 +61,17 @@ def _kills(items: list[str]) -> tuple[tuple[str, float], ...]:
     return tuple(out)
 
 
+def _overrides(args) -> tuple[tuple[str, str, object], ...]:
+    out: list[tuple[str, str, object]] = []
+    if args.controller:
+        out.append(("controller", "kind", args.controller))
+    if args.no_avoidance:
+        out.append(("controller", "collision_avoidance", False))
+    if args.safety:
+        out.append(("safety", "filter", args.safety))
+    return tuple(out)
+
+
 def run(args) -> int:
     from sitl_bridge.fleet.sitl import SitlOptions, ports_in_use, run_processes, start_run
     from sitl_bridge.fleet.sitl_score import score_run
@@ -58,6 +82,7 @@ def run(args) -> int:
         out=args.out,
         lockstep=not args.realtime,
         mqtt_url=args.mqtt,
+        overrides=_overrides(args),
         kill=_kills(args.kill),
         wall_timeout_s=args.timeout,
     )
