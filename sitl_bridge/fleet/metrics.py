@@ -165,7 +165,8 @@ def compute_metrics(
         "error_rms": float(np.sqrt(np.mean(stacked_error[steady] ** 2))),
         "hull_inside_fraction": float(np.mean(inside)) if inside else None,
         "saturated_fraction": float(rec.saturated.mean()),
-        "max_gain": float(rec.gains.max()),
+        # NaN where no flight log covered a sample (fleet sitl): the largest gain any log saw.
+        "max_gain": float(np.nanmax(rec.gains)) if np.isfinite(rec.gains).any() else None,
         "max_tilt_deg": float(np.degrees(rec.tilt.max())),
         "max_wind_m_s": float(wind_speed.max()),
         "settle_s": settle_s,
