@@ -215,7 +215,26 @@ class Companion:
             self.loop.recorder.event(
                 self.director.mission_time() or math.nan, "exit", f"code {result}"
             )
+        if self.mesh is not None:
+            self._mesh_summary()
         return result
+
+    def _mesh_summary(self) -> None:
+        """At exit, one line of what the mesh received and dropped (docs/mesh.md): in the log
+        (a warning when anything was dropped: forged, replayed, foreign or broken datagrams)
+        and as a ``mesh_summary`` event of the flight recorder."""
+        s = self.mesh.stats()
+        drops = {r.value: c for r, c in s.dropped.items() if c}
+        line = (
+            f"sent {s.sent}, received {s.datagrams} datagrams, accepted {s.accepted}, "
+            f"dropped {sum(drops.values())}"
+        )
+        if drops:
+            line += " (" + ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) + ")"
+        log.log(logging.WARNING if drops else logging.INFO, "mesh at exit: %s", line)
+        recorder = self.loop.recorder if self.loop is not None else None
+        if recorder is not None:
+            recorder.event(self.director.mission_time() or math.nan, "mesh_summary", line)
 
     async def _events(self) -> None:
         """Phase changes (and mesh losses) into the recorder's event log and the journal."""
@@ -252,17 +271,26 @@ class Companion:
                 await self.bus.publish_telemetry(self._telemetry_payload())
 
     def _telemetry_payload(self) -> dict:
+        """Keys of ``TELEMETRY_SCHEMA`` only: an unknown key makes the bus refuse the message."""
         step, ap, loop = self.loop.last, self.autopilot, self.loop
         out: dict = {"t": self.director.mission_time() or 0.0, "mode": self.director.phase.value}
+        errors: list[str] = []
         if step is not None:
             out["position"] = [float(x) for x in step.own.position]
             out["velocity"] = [float(x) for x in step.own.velocity]
             out["yaw"] = float(step.own.yaw)
+            out["yaw_rate"] = float(step.own.yaw_rate)
             if step.output is not None:
-                out["error_m"] = float(math.dist(step.output.error[0][:3], (0.0, 0.0, 0.0)))
-                out["gains"] = [float(x) for x in step.output.gains[0]]
+                o = step.output
+                out["desired"] = [float(x) for x in o.desired[0]]
+                out["error"] = [float(x) for x in o.error[0]]
+                out["sigma"] = [float(x) for x in o.sigma[0]]
+                out["gains"] = [float(x) for x in o.gains[0]]
+                out["command"] = [*(float(x) for x in step.acceleration), float(o.command[0][3])]
             if step.degradation is not None:
                 out["degradation"] = step.degradation.action.value
+                if step.degradation.degraded:
+                    errors.append(f"degradation: {step.degradation.reason}")
         p50, p99 = loop.stats.percentiles()
         out["link"] = {
             "autopilot_mode": ap.telemetry.mode.name,
@@ -274,7 +302,12 @@ class Companion:
             "deadline_misses": loop.stats.deadline_misses,
         }
         if self.mesh is not None:
-            out["mesh"] = {"lost": sorted(self.mesh.lost)}
+            lost = sorted(self.mesh.lost)
+            out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
+            errors += [f"mesh: {vid} lost" for vid in lost]
+        if loop.stats.non_finite_commands:
+            errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
+        out["errors"] = errors
         return out
 
     async def _commands(self, mission, policy) -> None:

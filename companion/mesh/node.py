@@ -681,6 +681,16 @@ class MeshNode:
             self._recv_errors,
         )
 
+    def receive_counters(self) -> dict:
+        """The receive path's counters, cheap enough for every telemetry message (no latency
+        percentiles, unlike :meth:`stats`): ``datagrams``, ``accepted`` and ``dropped``, the
+        non-zero drops per :class:`DropReason` value."""
+        return {
+            "datagrams": self._datagrams,
+            "accepted": self._accepted,
+            "dropped": {r.value: c for r, c in self._dropped.items() if c},
+        }
+
     def latency_samples(self) -> np.ndarray:
         """The latencies kept (ms, oldest first once the ring has wrapped); a copy."""
         ring, n = self._latency, self._latency_n
