@@ -110,7 +110,14 @@ class FlightDirector:
         self._enter(FlightPhase.ARMING)
         await self._offboard_and_arm()
         await self._until(lambda: (self.mission_time() or -1.0) >= 0.0)
-        self._enter(FlightPhase.FLYING, "mission time 0")
+        started = self.mission_time() or 0.0
+        if started > 0.1:
+            log.warning(
+                "armed %.2f s after mission time 0: raise [link] arm_lead_s (now %g s)",
+                started,
+                self.settings.arm_lead_s,
+            )
+        self._enter(FlightPhase.FLYING, f"mission time {started:.2f}")
         return await self._fly()
 
     async def _preflight(self) -> None:

@@ -70,8 +70,9 @@ class LinkSettings:
     """When mission time 0 is (see :class:`StartRule`)."""
     start_at_s: float = 5.0
     """Autopilot time (s since its boot) of mission time 0 under ``autopilot_clock``."""
-    arm_lead_s: float = 1.5
-    """Switch to OFFBOARD and arm this long before mission time 0."""
+    arm_lead_s: float = 3.0
+    """Switch to OFFBOARD and arm this long before mission time 0. Each step is confirmed from
+    PX4's 1 Hz HEARTBEAT (up to a second each, plus the acks), so keep it above 2.5 s."""
     land_at_end: bool = True
     """Hand the vehicle to PX4's LAND mode when the mission ends, then exit once disarmed."""
     stream_rate_hz: float | None = None
