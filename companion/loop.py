@@ -50,7 +50,11 @@ class LoopStep:
     ages: np.ndarray
     degradation: DegradationDecision | None
     latency_s: float
+    """LOCAL_POSITION_NED off the socket -> this tick's setpoint sent, s."""
     safety: SafetyInfo | None = None
+    late_s: float = 0.0
+    """How late the tick started against its realtime schedule, s (0 in lockstep); more than
+    one period is a deadline miss."""
 
 
 @dataclass
@@ -121,6 +125,7 @@ class ControlLoop:
         last_ms = -1
         next_tick = time.monotonic()
         while True:
+            late = 0.0
             if self.lockstep:
                 # No answer before setup is done: the bridge's clock waits meanwhile, so every
                 # parameter and stream request lands before the first tick, in every run.
@@ -133,17 +138,19 @@ class ControlLoop:
                 delay = next_tick - time.monotonic()
                 if delay > 0:
                     await asyncio.sleep(delay)
-                elif -delay > self.dt:
-                    self.stats.deadline_misses += 1
-                    next_tick = time.monotonic()
+                else:
+                    late = -delay
+                    if late > self.dt:
+                        self.stats.deadline_misses += 1
+                        next_tick = time.monotonic()
                 own = self.ap.state
                 if own is None:
                     continue
             last_ms = own.time_boot_ms
-            await self._tick(own)
+            await self._tick(own, late)
             self.director.pacer.ticked(own.time_boot_ms / 1000.0)
 
-    async def _tick(self, own: OwnState) -> None:
+    async def _tick(self, own: OwnState, late_s: float = 0.0) -> None:
         started = time.monotonic()
         t = self.director.mission_time()
         phase = self.director.phase
@@ -191,6 +198,7 @@ class ControlLoop:
             decision,
             latency,
             safety,
+            late_s,
         )
         self.last = step
         self.stats.ticks += 1
@@ -285,7 +293,7 @@ class ControlLoop:
     def _record(self, step: LoopStep) -> None:
         own = step.own
         degradation = "" if step.degradation is None else step.degradation.action.value
-        loop_ms = 1e3 * step.latency_s
+        loop_ms, late_ms = 1e3 * step.latency_s, 1e3 * step.late_s
         info = step.safety
         extra = (
             (0, 0.0, 0)
@@ -304,6 +312,8 @@ class ControlLoop:
                 ages=step.ages,
                 degradation=degradation,
                 loop_ms=loop_ms,
+                late_ms=late_ms,
+                state_boot_ms=own.time_boot_ms,
                 extra=extra,
             )
             row = dataclasses.replace(row, command=(*step.acceleration, row.command[3]))
@@ -318,6 +328,8 @@ class ControlLoop:
                 ages=step.ages,
                 degradation=degradation,
                 loop_ms=loop_ms,
+                late_ms=late_ms,
+                state_boot_ms=own.time_boot_ms,
                 extra=extra,
             )
         self.recorder.record(row)

@@ -8,8 +8,12 @@ Files, one pair per run, in ``[recorder] dir`` (or the CLI's ``--log DIR``):
   ``degradation`` words, ``x y z`` (m), ``vx vy vz`` (m/s), ``yaw`` (rad), ``yaw_rate`` (rad/s),
   desired state ``xd yd zd yawd``, error ``ex ey ez eyaw``, sliding variable ``sigma_*``,
   adaptive gains ``k_*``, command ``cmd_ax cmd_ay cmd_az`` (m/s²) ``cmd_yaw_acc`` (rad/s²), the
-  yaw-rate setpoint ``yaw_rate_sp``, ``saturated`` (bits x=1 y=2 z=4 yaw=8), control-loop
-  time ``loop_ms``, neighbour ages ``age_<id>`` (s; ``inf`` never heard).
+  yaw-rate setpoint ``yaw_rate_sp``, ``saturated`` (bits x=1 y=2 z=4 yaw=8), ``loop_ms`` the
+  latency from the LOCAL_POSITION_NED the step used coming off the socket to its setpoint
+  being sent (ms), ``late_ms`` how late the step started against its realtime schedule (ms; 0
+  in lockstep; more than one control period is a deadline miss), ``state_boot_ms`` the
+  ``time_boot_ms`` of that LOCAL_POSITION_NED (autopilot clock; a step reusing the previous
+  step's state repeats it), neighbour ages ``age_<id>`` (s; ``inf`` never heard).
 - ``<same stem>.events.csv``: ``t,wall_time,kind,detail`` for mode changes, lost and recovered
   neighbours, operator commands — whatever the companion reports through :meth:`event`.
 
@@ -50,7 +54,8 @@ STEP_COLUMNS: tuple[str, ...] = (
     "sigma_x", "sigma_y", "sigma_z", "sigma_yaw",
     "k_x", "k_y", "k_z", "k_yaw",
     "cmd_ax", "cmd_ay", "cmd_az", "cmd_yaw_acc",
-    "yaw_rate_sp", "saturated", "loop_ms",
+    "yaw_rate_sp", "saturated", "loop_ms", "late_ms",
+    "state_boot_ms",
 )  # fmt: skip
 """Fixed leading columns of every step log."""
 EVENT_COLUMNS: tuple[str, ...] = ("t", "wall_time", "kind", "detail")
@@ -131,7 +136,11 @@ class StepRecord:
     degradation: str = ""
     """Degradation action (nominal / hold / land)."""
     loop_ms: float = _NAN
-    """Time the control step took, ms."""
+    """State receipt (LOCAL_POSITION_NED off the socket) -> setpoint sent, ms."""
+    late_ms: float = _NAN
+    """How late the step started against its schedule, ms (> one period: a deadline miss)."""
+    state_boot_ms: float = _NAN
+    """``time_boot_ms`` of the LOCAL_POSITION_NED the step used (autopilot clock), ms."""
     extra: Sequence[float | str] = ()
     """Values of the recorder's ``extra_columns``."""
 
@@ -150,6 +159,8 @@ class StepRecord:
         ages: Sequence[float] = (),
         degradation: str = "",
         loop_ms: float = _NAN,
+        late_ms: float = _NAN,
+        state_boot_ms: float = _NAN,
         extra: Sequence[float | str] = (),
     ) -> StepRecord:
         """From the controller's output (row ``row``: a companion controls one agent)."""
@@ -170,6 +181,8 @@ class StepRecord:
             ages,
             degradation,
             loop_ms,
+            late_ms,
+            state_boot_ms,
             extra,
         )
 
@@ -313,6 +326,8 @@ class FlightRecorder:
         fields.append(_num(step.yaw_rate_setpoint))
         fields.append(str(_bits(step.saturated)))
         fields.append(_num(step.loop_ms))
+        fields.append(_num(step.late_ms))
+        fields.append(_num(step.state_boot_ms))
         ages = _nums(step.ages, self._n)
         del ages[self._own]
         fields += ages

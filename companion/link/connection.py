@@ -63,6 +63,9 @@ class MavlinkConnection:
                 msg_id in UNSIGNED_ALLOWED
             )
         self._transport = None
+        self.received_monotonic = 0.0
+        """``time.monotonic()`` when the message :meth:`messages` last yielded came off the
+        socket (its datagram's arrival, stamped by the transport)."""
 
     @staticmethod
     def _signing_now() -> int:
@@ -97,6 +100,9 @@ class MavlinkConnection:
         while self._transport is not None:
             chunk = await self._transport.recv()
             self.counters.queue_dropped = self._transport.dropped
+            self.received_monotonic = getattr(
+                self._transport, "received_monotonic", time.monotonic()
+            )
             try:
                 parsed = self._mav.parse_buffer(chunk) or []
             except Exception:  # pymavlink raises on some malformed signed frames

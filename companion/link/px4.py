@@ -81,7 +81,8 @@ class OwnState:
     yaw: float
     yaw_rate: float
     received_monotonic: float
-    """time.monotonic() when it arrived (for latency and staleness)."""
+    """time.monotonic() when its LOCAL_POSITION_NED came off the socket (stamped by the
+    transport): the start of the receipt -> setpoint latency, and the base of staleness."""
 
 
 @dataclass
@@ -224,7 +225,7 @@ class Px4Autopilot:
             velocity=frames.ned_to_enu(np.array(values[3:])),
             yaw=float(yaw),
             yaw_rate=float(yaw_rate),
-            received_monotonic=time.monotonic(),
+            received_monotonic=self.link.received_monotonic,
         )
 
     @property

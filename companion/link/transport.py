@@ -2,7 +2,9 @@
 
 A transport only moves bytes; framing, signing and PX4 semantics live above it. Receiving is a
 bounded queue so a flood from the autopilot can never grow memory: the oldest chunks go first
-and are counted.
+and are counted. Each chunk is stamped with ``time.monotonic()`` as it comes off the socket, so
+the layers above can measure from the moment a message arrived rather than from when the
+reader got to it (``received_monotonic``: the stamp of the chunk :meth:`recv` last returned).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import time
 from typing import Protocol
 
 from companion.link.url import LinkError, LinkUrl
@@ -20,6 +23,8 @@ QUEUE_CHUNKS = 4096
 class ByteTransport(Protocol):
     dropped: int
     """Received chunks discarded because the reader fell behind."""
+    received_monotonic: float
+    """``time.monotonic()`` when the chunk :meth:`recv` last returned came off the socket."""
 
     def send(self, data: bytes) -> None: ...
 
@@ -30,14 +35,19 @@ class ByteTransport(Protocol):
 
 class _Inbox:
     def __init__(self) -> None:
-        self.queue: asyncio.Queue[bytes] = asyncio.Queue(QUEUE_CHUNKS)
+        self.queue: asyncio.Queue[tuple[float, bytes]] = asyncio.Queue(QUEUE_CHUNKS)
         self.dropped = 0
+        self.received_monotonic = 0.0
 
     def put(self, data: bytes) -> None:
         if self.queue.full():
             self.queue.get_nowait()
             self.dropped += 1
-        self.queue.put_nowait(data)
+        self.queue.put_nowait((time.monotonic(), data))
+
+    async def get(self) -> bytes:
+        self.received_monotonic, data = await self.queue.get()
+        return data
 
 
 class UdpTransport(asyncio.DatagramProtocol):
@@ -54,6 +64,10 @@ class UdpTransport(asyncio.DatagramProtocol):
     @property
     def dropped(self) -> int:
         return self._inbox.dropped
+
+    @property
+    def received_monotonic(self) -> float:
+        return self._inbox.received_monotonic
 
     @property
     def peer(self) -> tuple[str, int] | None:
@@ -92,7 +106,7 @@ class UdpTransport(asyncio.DatagramProtocol):
             self._transport.sendto(data)
 
     async def recv(self) -> bytes:
-        return await self._inbox.queue.get()
+        return await self._inbox.get()
 
     def close(self) -> None:
         if self._transport is not None:
@@ -112,6 +126,10 @@ class SerialTransport:
     @property
     def dropped(self) -> int:
         return self._inbox.dropped
+
+    @property
+    def received_monotonic(self) -> float:
+        return self._inbox.received_monotonic
 
     async def open(self) -> SerialTransport:
         import serial  # pyserial, only needed on serial links
@@ -143,7 +161,7 @@ class SerialTransport:
             os.write(self._port.fileno(), data)
 
     async def recv(self) -> bytes:
-        return await self._inbox.queue.get()
+        return await self._inbox.get()
 
     def close(self) -> None:
         if self._port is not None:
