@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import signal
@@ -114,7 +115,11 @@ class Companion:
             if len(config.vehicles) > 1:
                 mesh = await stack.enter_async_context(
                     MeshNode(
-                        config, vehicle.id, clock=director.mission_time, settings=self.mesh_settings
+                        config,
+                        vehicle.id,
+                        clock=director.mission_time,
+                        settings=self.mesh_settings,
+                        latency_samples=_latency_samples(config, self.mesh_settings),
                     )
                 )
             policy = None
@@ -145,7 +150,10 @@ class Companion:
                 mesh,
                 bus,
             )
-            return await self._supervise(mission, policy)
+            result = await self._supervise(mission, policy)
+            if mesh is not None and recorder is not None:
+                write_mesh_stats(mesh, recorder)
+            return result
 
     def _recorder(self, stack: contextlib.AsyncExitStack) -> FlightRecorder | None:
         section = self.config.subsystem_tables.get("recorder")
@@ -336,6 +344,60 @@ class Companion:
 
 SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback")
 """Recorder columns written from the safety filter's verdict each step."""
+
+
+def _latency_samples(config: FleetConfig, mesh: MeshSettings) -> int:
+    """Room for every accepted packet's latency over the mission (plus a minute), capped."""
+    per_s = mesh.rate_hz * (len(config.vehicles) - 1)
+    return int(min(2_000_000, max(8192, per_s * (config.mission.duration_s + 60.0))))
+
+
+def write_mesh_stats(mesh: MeshNode, recorder: FlightRecorder) -> Path | None:
+    """The mesh's counters at exit beside the step log, ``<log>.mesh.json`` (``fleet sitl``
+    reports them): sent, received and dropped per reason, one-way latency of accepted packets
+    (wall clock, ms) and per peer the packets accepted against the sequence span seen."""
+    if recorder.path is None:
+        return None
+    s = mesh.stats()
+    lat = s.latency
+
+    def num(x: float) -> float | None:
+        return float(x) if math.isfinite(x) else None
+
+    doc = {
+        "vehicle": mesh.vehicle_id,
+        "sent": s.sent,
+        "send_errors": s.send_errors,
+        "send_dropped": s.send_dropped,
+        "datagrams": s.datagrams,
+        "accepted": s.accepted,
+        "recv_errors": s.recv_errors,
+        "dropped": {r.value: c for r, c in s.dropped.items() if c},
+        "latency_ms": {
+            "count": lat.count,
+            "min": num(lat.min_ms),
+            "p50": num(lat.p50_ms),
+            "p99": num(lat.p99_ms),
+            "max": num(lat.max_ms),
+        },
+        "peers": [
+            {
+                "vehicle": p.vehicle,
+                "received": p.received,
+                "expected": p.expected,
+                "loss_ratio": p.loss_ratio,
+                "restarts": p.restarts,
+            }
+            for p in s.peers
+        ],
+    }
+    path = recorder.path.with_name(recorder.path.name.removesuffix(".csv") + ".mesh.json")
+    try:
+        path.write_text(json.dumps(doc, indent=1) + "\n")
+    except OSError as exc:  # statistics must never change the exit status
+        log.warning("mesh statistics not written to %s: %s", path, exc)
+        return None
+    return path
 
 
 def _safety_filter(config: FleetConfig) -> SafetyFilter | None:

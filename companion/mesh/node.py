@@ -361,7 +361,7 @@ class MeshNode:
         self._seq += 1
         self._last_sent_time = state.mission_time
         self._own = state
-        for address in self._destinations:
+        for address in self._fan_out():
             try:
                 sock.sendto(data, address)
             except (BlockingIOError, InterruptedError):
@@ -370,6 +370,19 @@ class MeshNode:
                 self._send_errors += 1
         self._sent += 1
         return True
+
+    def _fan_out(self) -> list[tuple[str, int]]:
+        """This send's destinations: unicast copies start one vehicle further round each send.
+
+        A rate-limited link (tbf, a radio's queue) drops the *last* copies of a burst; with a
+        fixed order the same vehicles would always be last and starve (docs/impairment.md), so
+        the start rotates with the send count (offset by the own index so senders differ).
+        """
+        dests = self._destinations
+        if len(dests) < 2:
+            return dests
+        k = (self._sent + self.index) % len(dests)
+        return dests[k:] + dests[:k]
 
     # -- receiving ---------------------------------------------------------------------------
 

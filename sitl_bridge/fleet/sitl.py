@@ -11,6 +11,7 @@ anything still alive after a grace period is SIGKILLed; the bound ports are then
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import signal
@@ -22,10 +23,15 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.config import ConfigError, FleetConfig, load_fleet_config
 from companion.settings import StartRule, parse_link_section
 from sitl_bridge.bridge.harness import BridgeProcess
+from sitl_bridge.fleet.sitl_netns import netns_down, netns_up, spawn
+
+if TYPE_CHECKING:
+    from sitl_bridge.impairment import Impairment
 
 # Exit codes of the harness: 0 all good; 1 a safety criterion failed; 3 a process failed.
 EXIT_OK = 0
@@ -50,6 +56,9 @@ class SitlOptions:
     """(vehicle, mission time): SIGKILL that vehicle's companion then (failure tests)."""
     wall_timeout_s: float | None = None
     """Give up after this much wall time (default: generous for the clock mode)."""
+    netns: Impairment | None = None
+    """Each companion in its own network namespace, the mesh impaired (sitl_netns.py);
+    None: everything on loopback."""
 
 
 @dataclass
@@ -71,6 +80,8 @@ class SitlRun:
     children: dict[str, Child] = field(default_factory=dict)
     failures: list[str] = field(default_factory=list)
     wall_s: float = 0.0
+    netns: dict | None = None
+    """``--netns``: impairment settings and link counters (metrics.json ``impairment``)."""
 
 
 def effective_config(
@@ -126,7 +137,12 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
     budget = opts.wall_timeout_s or (offset + duration + 90.0) * (3.0 if opts.lockstep else 1.5)
     started = time.monotonic()
     say = progress or (lambda _line: None)
+    topo = None
     try:
+        if opts.netns is not None:
+            topo = netns_up(run)
+            config = run.config
+            say(f"namespaces up (run {topo.run_id}): {opts.netns}")
         run.bridge = BridgeProcess(
             ["--config", str(run.config_path), clock, "--out", str(out / "bridge")]
         )
@@ -150,8 +166,8 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             if opts.lockstep:
                 args.append("--lockstep")
             with log.open("w") as fh:
-                proc = subprocess.Popen(
-                    args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+                proc = spawn(
+                    topo, v.id, args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
                 )
             run.children[v.id] = Child(v.id, proc, log, flight_dir)
         say(f"{len(run.children)} companions started")
@@ -184,6 +200,8 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             time.sleep(0.2)
     finally:
         teardown(run)
+        if topo is not None:
+            netns_down(run, topo)
         run.wall_s = time.monotonic() - started
     for child in run.children.values():
         if child.killed_at is not None:
@@ -272,8 +290,9 @@ def ports_in_use(config: FleetConfig, bind_base_port: int) -> list[str]:
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 try:
                     s.bind((host, port))
-                except OSError:
-                    busy.append(f"{v.id} {host}:{port}")
+                except OSError as exc:
+                    if exc.errno != errno.EADDRNOTAVAIL:  # a namespace's address, gone with it
+                        busy.append(f"{v.id} {host}:{port}")
     return busy
 
 

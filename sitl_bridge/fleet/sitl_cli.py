@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from pathlib import Path
@@ -45,6 +46,16 @@ def add_parser(sub) -> None:
         "--no-sim", action="store_true", help="skip the fleet sim reference run in report.md"
     )
     s.add_argument("--timeout", type=float, help="give up after this many wall seconds")
+    net = s.add_argument_group(
+        "network namespaces (root; docs/impairment.md)",
+        "each companion in its own namespace, the mesh over veths with these impairments; "
+        "MAVLink to the bridge stays on an unimpaired point-to-point link",
+    )
+    net.add_argument("--netns", action="store_true", help="run the companions in namespaces")
+    net.add_argument("--loss", type=float, metavar="PCT", help="mesh loss per receiver, 0-100 %%")
+    net.add_argument("--rate", type=float, metavar="KBIT", help="mesh egress rate, kbit/s (tbf)")
+    net.add_argument("--delay", type=float, metavar="MS", help="mesh delay, ms (delay stage)")
+    net.add_argument("--jitter", type=float, metavar="MS", help="± uniform jitter, ms")
 
 
 def _kills(items: list[str]) -> tuple[tuple[str, float], ...]:
@@ -72,6 +83,32 @@ def _overrides(args) -> tuple[tuple[str, str, object], ...]:
     return tuple(out)
 
 
+def _impairment(args):
+    """``--netns`` and its values as an Impairment (None without it); one-line errors."""
+    given = [f"--{n}" for n in ("loss", "rate", "delay", "jitter") if getattr(args, n) is not None]
+    if not args.netns:
+        if given:
+            raise ConfigError(f"{', '.join(given)} need{'s' if len(given) == 1 else ''} --netns")
+        return None
+    loss, rate = args.loss or 0.0, args.rate
+    delay, jitter = args.delay or 0.0, args.jitter or 0.0
+    if not 0.0 <= loss <= 100.0:
+        raise ConfigError(f"--loss must be 0-100 %, got {loss:g}")
+    if rate is not None and not 8.0 <= rate <= 10_000_000.0:
+        raise ConfigError(f"--rate must be 8-10000000 kbit/s, got {rate:g}")
+    if not 0.0 <= delay <= 10_000.0:
+        raise ConfigError(f"--delay must be 0-10000 ms, got {delay:g}")
+    if not 0.0 <= jitter <= delay:
+        raise ConfigError(f"--jitter must be 0 to --delay ({delay:g} ms), got {jitter:g}")
+    from sitl_bridge.impairment import Impairment
+
+    return Impairment(loss_pct=loss, kbit=rate, delay_ms=delay, jitter_ms=jitter)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def run(args) -> int:
     from sitl_bridge.fleet.sitl import SitlOptions, ports_in_use, run_processes, start_run
     from sitl_bridge.fleet.sitl_score import score_run
@@ -85,6 +122,7 @@ def run(args) -> int:
         overrides=_overrides(args),
         kill=_kills(args.kill),
         wall_timeout_s=args.timeout,
+        netns=_impairment(args),
     )
     run_ = start_run(args.config, options)
     started = time.monotonic()
@@ -94,7 +132,20 @@ def run(args) -> int:
             f"[fleet sitl {time.monotonic() - started:6.1f} s] {line}", file=sys.stderr, flush=True
         )
 
-    run_processes(run_, progress=say)
+    if options.netns is None:
+        run_processes(run_, progress=say)
+    else:
+        from sitl_bridge.impairment import ImpairmentError
+
+        # SIGTERM unwinds like Ctrl-C, so the finally blocks remove the namespaces
+        previous = signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            run_processes(run_, progress=say)
+        except ImpairmentError as exc:
+            print(f"fleet: error: {exc}", file=sys.stderr)
+            return 3
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     say("scoring the ground truth")
     metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
     from sitl_bridge.config import load_simulation_config
@@ -113,6 +164,14 @@ def run(args) -> int:
         "real_time_factor",
         "failures",
     )
+    if options.netns is not None:
+        imp = metrics.get("impairment", {})
+        link, mesh = imp.get("link", {}), imp.get("mesh", {})
+        say(
+            f"mesh: nft loss {link.get('nft_loss_pct')} %, tbf drops {link.get('tbf_dropped')}, "
+            f"gap loss {mesh.get('gap_loss_pct')} %, latency p50/p99 "
+            f"{mesh.get('latency_p50_ms')}/{mesh.get('latency_p99_ms')} ms"
+        )
     import json
 
     print(json.dumps({k: metrics.get(k) for k in keys}, indent=1))

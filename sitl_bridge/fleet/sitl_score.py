@@ -80,6 +80,11 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
         "vehicles": len(config.vehicles),
         "failures": list(run.failures),
     }
+    if run.netns is not None:
+        from sitl_bridge.fleet.sitl_netns import mesh_observed
+
+        mesh = mesh_observed(config.ids, flight_logs, config.mission.duration_s)
+        details["impairment"] = {**run.netns, "mesh": mesh}
     if compare_with_sim:
         reference = simulate(config, sim, RunOptions())
         ref = score(reference.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
@@ -89,12 +94,17 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     if compare_with_sim:
         with (out / "report.md").open("a") as fh:
             fh.write(_comparison_table(written))
+    if run.netns is not None:
+        from sitl_bridge.fleet.sitl_netns import report_section
+
+        with (out / "report.md").open("a") as fh:
+            fh.write(report_section(details["impairment"]))
     if written["collisions"] > 0:
         run.failures.append(
             f"{written['collisions']} pair-event(s) below {config.fleet.safety_distance_m:g} m"
         )
     written["failures"] = list(run.failures)
-    if any("companion" in f or "bridge" in f for f in run.failures):
+    if any("companion" in f or "bridge" in f or f.startswith("netns") for f in run.failures):
         status = EXIT_PROCESS if not any("pair-event" in f for f in run.failures) else EXIT_SAFETY
     else:
         status = EXIT_OK if not run.failures else EXIT_SAFETY
