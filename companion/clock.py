@@ -91,8 +91,12 @@ class Pacer:
             return
         self._tick.clear()
         # If the simulation stalls, deadlines fall back to their wall-clock bound.
+        # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancellation that
+        # arrives as the tick is set, and a cancelled flight then never ends (fleet sitl's
+        # Ctrl-C hung on it about one run in two).
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._tick.wait(), 1.0)
+            async with asyncio.timeout(1.0):
+                await self._tick.wait()
 
     def deadline(self, timeout_s: float) -> tuple[float, float]:
         """(deadline on :meth:`now`, wall-clock bound)."""

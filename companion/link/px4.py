@@ -235,15 +235,14 @@ class Px4Autopilot:
     async def next_state(self, after_ms: int, timeout: float) -> OwnState | None:
         """The first state newer than ``after_ms`` (the lockstep tick), or None on timeout."""
 
-        async def newer():
-            async with self._state_changed:
+        # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancellation that
+        # arrives with the tick, and the cancelled control loop then runs on forever.
+        try:
+            async with asyncio.timeout(timeout), self._state_changed:
                 await self._state_changed.wait_for(
                     lambda: self._state is not None and self._state.time_boot_ms > after_ms
                 )
-            return self._state
-
-        try:
-            return await asyncio.wait_for(newer(), timeout)
+                return self._state
         except TimeoutError:
             return None
 

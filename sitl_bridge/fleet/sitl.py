@@ -13,11 +13,14 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Callable
@@ -37,6 +40,14 @@ if TYPE_CHECKING:
 EXIT_OK = 0
 EXIT_SAFETY = 1
 EXIT_PROCESS = 3
+
+STALL_S = 300.0
+"""Wall seconds without simulated time advancing (start-up included) before a run is failed."""
+
+
+class SitlError(Exception):
+    """The run cannot go on (the bridge did not start): one line for the user, exit 3."""
+
 
 _PATH_KEYS = {"key_file", "password_file", "ca_file", "cert_file", "signing_key_file"}
 
@@ -69,6 +80,11 @@ class Child:
     flight_log_dir: Path
     killed_at: float | None = None
     exit_code: int | None = None
+    ended_s: float | None = None
+    """Wall seconds after the harness started when it was seen exited."""
+    silent_from: float | None = None
+    """Lockstep, killed: mission time of the first tick it did not answer (the bridge's log);
+    ``killed_at`` is when the harness saw it due, from a ground truth flushed once a second."""
 
 
 @dataclass
@@ -79,7 +95,11 @@ class SitlRun:
     bridge: BridgeProcess | None = None
     children: dict[str, Child] = field(default_factory=dict)
     failures: list[str] = field(default_factory=list)
+    process_failures: list[str] = field(default_factory=list)
+    """The subset of ``failures`` that are a process failing (exit 3, not a safety verdict)."""
     wall_s: float = 0.0
+    teardown_s: dict[str, float] = field(default_factory=dict)
+    """Wall seconds the teardown took until the companions were gone, and in total."""
     netns: dict | None = None
     """``--netns``: impairment settings and link counters (metrics.json ``impairment``)."""
 
@@ -134,7 +154,10 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
     clock = "--lockstep" if opts.lockstep else "--realtime"
     offset = mission_offset_s(config)
     duration = config.mission.duration_s
-    budget = opts.wall_timeout_s or (offset + duration + 90.0) * (3.0 if opts.lockstep else 1.5)
+    # Lockstep runs as fast as the host allows, so a loaded host stretches the wall time without
+    # anything being wrong: the budget is loose and a stall watchdog (simulated time standing
+    # still) catches real hangs. Real time has to keep up with the wall clock.
+    budget = opts.wall_timeout_s or (offset + duration + 90.0) * (30.0 if opts.lockstep else 1.5)
     started = time.monotonic()
     say = progress or (lambda _line: None)
     topo = None
@@ -146,7 +169,16 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
         run.bridge = BridgeProcess(
             ["--config", str(run.config_path), clock, "--out", str(out / "bridge")]
         )
-        run.bridge.start(timeout=180.0)
+        try:
+            run.bridge.start(timeout=180.0)
+        except RuntimeError:
+            tail = [line.strip() for line in run.bridge.stderr().splitlines() if line.strip()]
+            message = (
+                f"sitl-bridge did not start ({tail[-1] if tail else 'not ready in 180 s'}); "
+                f"see {logs / 'bridge.log'}"
+            )
+            _process_failure(run, message)
+            raise SitlError(message) from None
         say(f"bridge up (pid {run.bridge.pid}, {clock[2:]})")
         for v in config.vehicles:
             log = logs / f"{v.id}.log"
@@ -173,7 +205,9 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
         say(f"{len(run.children)} companions started")
         _write_processes(run)
         truth = out / "bridge" / "states.csv"
+        watch = _Watch(run, truth, offset)
         last_report = 0.0
+        progress_t, progress_wall = -math.inf, time.monotonic()
         while True:
             now = _latest_time(truth) - offset
             for vid, at in opts.kill:
@@ -183,19 +217,26 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
                     child.killed_at = now
                     say(f"killed {vid}'s companion at t = {now:.1f} s")
             alive = [c for c in run.children.values() if c.proc.poll() is None]
+            for child in run.children.values():
+                if child.ended_s is None and child.proc.poll() is not None:
+                    child.ended_s = time.monotonic() - started
             if time.monotonic() - last_report > 2.0:
                 last_report = time.monotonic()
-                say(
-                    f"t = {now:6.1f} / {duration:g} s, companions running "
-                    f"{len(alive)}/{len(run.children)}"
-                )
+                say(watch.line(len(alive)))
             if not alive:
                 break
             if run.bridge.proc.poll() is not None:
-                run.failures.append(f"sitl-bridge exited early ({run.bridge.proc.returncode})")
+                _process_failure(run, f"sitl-bridge exited early ({run.bridge.proc.returncode})")
                 break
             if time.monotonic() - started > budget:
                 run.failures.append(f"mission not completed within {budget:.0f} s of wall time")
+                break
+            if now > progress_t:
+                progress_t, progress_wall = now, time.monotonic()
+            elif time.monotonic() - progress_wall > STALL_S:
+                run.failures.append(
+                    f"simulation stalled: t = {now:.1f} s did not advance for {STALL_S:.0f} s"
+                )
                 break
             time.sleep(0.2)
     finally:
@@ -203,21 +244,80 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
         if topo is not None:
             netns_down(run, topo)
         run.wall_s = time.monotonic() - started
+        _write_processes(run)  # also when interrupted: the pids and exit codes are the record
+    if opts.lockstep:
+        _silent_from(run, offset)
     for child in run.children.values():
         if child.killed_at is not None:
+            at = child.killed_at if child.silent_from is None else child.silent_from
             run.failures.append(
-                f"{child.vehicle}: companion killed at t = {child.killed_at:.1f} s"
-                " (vehicle lost to the fleet)"
+                f"{child.vehicle}: companion killed at t = {at:.2f} s (vehicle lost to the fleet)"
             )
         elif child.exit_code not in (0, None):
-            run.failures.append(
-                f"{child.vehicle}: companion exited {child.exit_code} (see {child.log})"
+            _process_failure(
+                run, f"{child.vehicle}: companion exited {child.exit_code} (see {child.log})"
             )
     _write_processes(run)
 
 
+_DETACHED = re.compile(
+    r"vehicle (\S+): lockstep companion did not answer t=([0-9.]+) s within .* detached"
+)
+
+
+def _silent_from(run: SitlRun, offset: float) -> None:
+    """Each killed companion's first unanswered tick, from the bridge's detach line."""
+    try:
+        text = (run.options.out / "logs" / "bridge.log").read_text()
+    except OSError:
+        return
+    for match in _DETACHED.finditer(text):
+        child = run.children.get(match.group(1))
+        t = float(match.group(2)) - offset
+        if child is None or child.killed_at is None or child.silent_from is not None:
+            continue
+        if t >= child.killed_at - 1e-9:
+            child.silent_from = t
+
+
+def _process_failure(run: SitlRun, message: str) -> None:
+    run.failures.append(message)
+    run.process_failures.append(message)
+
+
 def teardown(run: SitlRun, grace_s: float = 15.0) -> None:
-    """SIGTERM companions, SIGINT the bridge, SIGKILL stragglers; idempotent."""
+    """SIGTERM companions, SIGINT the bridge, SIGKILL stragglers; idempotent.
+
+    A second Ctrl-C (or a SIGTERM) while this runs is held until it is done: interrupting the
+    teardown is what would leave processes and ports behind.
+    """
+    with _signals_deferred():
+        _teardown(run, grace_s)
+
+
+@contextlib.contextmanager
+def _signals_deferred(signums=(signal.SIGINT, signal.SIGTERM)):
+    """Hold these signals while the block runs, then act on them as they would have."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    previous = {sig: signal.signal(sig, lambda n, _f: pending.append(n)) for sig in signums}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    for sig in dict.fromkeys(pending):
+        handler = previous[sig]
+        if callable(handler):
+            handler(sig, None)
+        elif handler == signal.SIG_DFL:
+            os.kill(os.getpid(), sig)
+
+
+def _teardown(run: SitlRun, grace_s: float) -> None:
+    began = time.monotonic()
     for child in run.children.values():
         if child.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
@@ -231,8 +331,140 @@ def teardown(run: SitlRun, grace_s: float = 15.0) -> None:
                 os.killpg(child.proc.pid, signal.SIGKILL)
             child.proc.wait(5)
         child.exit_code = child.proc.returncode
+    run.teardown_s["companions"] = time.monotonic() - began
     if run.bridge is not None:
         run.bridge.close()
+        _save_bridge_log(run)
+    run.teardown_s["total"] = time.monotonic() - began
+
+
+def _save_bridge_log(run: SitlRun) -> None:
+    """The bridge's stdout and stderr as ``logs/bridge.log`` (the harness's temp file goes)."""
+    bridge = run.bridge
+    if bridge is None or bridge.proc is None:
+        return
+    text = "\n".join(bridge.stdout_lines) + "\n" + bridge.stderr()
+    with contextlib.suppress(OSError):
+        (run.options.out / "logs" / "bridge.log").write_text(text)
+
+
+def _tail_lines(path: Path, size: int = 8192) -> list[str]:
+    """Complete lines at the end of a file that another process appends to (cheap)."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            end = fh.tell()
+            fh.seek(max(0, end - size))
+            data = fh.read()
+    except OSError:
+        return []
+    lines = data.decode(errors="replace").split("\n")
+    if end > size:
+        lines = lines[1:]  # the first one is cut
+    return [line for line in lines[:-1] if line]  # the last one is unterminated (or empty)
+
+
+class _Watch:
+    """The periodic progress line: phase, vehicles up, live errors, from the tails of the
+    bridge's ground truth and of each companion's flight log (companion/recorder.py)."""
+
+    def __init__(self, run: SitlRun, truth: Path, offset: float) -> None:
+        from companion.control.mission import Takeoff
+        from companion.recorder import STEP_COLUMNS
+
+        self.run, self.truth, self.offset = run, truth, offset
+        self.header: list[str] | None = None
+        mission = run.config.mission
+        self.takeoff_end = max(
+            (s.start_s + s.duration_s for s in mission.segments if isinstance(s, Takeoff)),
+            default=0.0,
+        )
+        self.err = [STEP_COLUMNS.index(k) for k in ("t", "ex", "ey", "ez")]
+        self.flight_logs: dict[str, Path] = {}
+
+    def sample(self) -> tuple[float, dict[str, dict[str, str]]] | None:
+        """(bridge time, row per vehicle) of the newest sample that holds every vehicle."""
+        if self.header is None:
+            with contextlib.suppress(OSError), self.truth.open() as fh:
+                first = fh.readline()
+                if first.endswith("\n"):
+                    self.header = first.strip().split(",")
+            if self.header is None:
+                return None
+        rows: dict[str, dict[str, dict[str, str]]] = {}
+        for line in _tail_lines(self.truth):
+            fields = line.split(",")
+            if len(fields) != len(self.header) or fields[0] == "t":
+                continue
+            row = dict(zip(self.header, fields, strict=True))
+            rows.setdefault(row["t"], {})[row["vehicle"]] = row
+        ids = self.run.config.ids
+        for t in sorted(rows, key=float, reverse=True):
+            if all(v in rows[t] for v in ids):
+                return float(t), rows[t]
+        return None
+
+    def phase(self, t_bridge: float, rows: dict[str, dict[str, str]]) -> tuple[str, int]:
+        up = sum(r.get("armed") == "1" and r.get("landed") == "0" for r in rows.values())
+        armed = sum(r.get("armed") == "1" for r in rows.values())
+        t = t_bridge - self.offset
+        if t_bridge <= 0.0 and self.run.options.lockstep:
+            return "waiting for links", up  # the lockstep clock waits for every companion
+        if t < 0.0:
+            return ("arming" if armed else "preflight"), up
+        if t < self.takeoff_end:
+            return "takeoff", up
+        if t <= self.run.config.mission.duration_s:
+            return "mission", up
+        return ("landing" if up else "landed"), up
+
+    def errors(self) -> str:
+        """Worst live containment and tracking error, as the running companions log them."""
+        worst: dict[str, tuple[float, str]] = {}
+        for vid, child in self.run.children.items():
+            if child.proc.poll() is not None:
+                continue  # a dead companion's last row is not live
+            path = self.flight_logs.get(vid)
+            if path is None:
+                found = sorted(
+                    p
+                    for p in child.flight_log_dir.glob(f"{vid}-*.csv")
+                    if not p.name.endswith(".events.csv")
+                )
+                if not found:
+                    continue
+                path = self.flight_logs[vid] = found[-1]
+            for line in reversed(_tail_lines(path)):
+                fields = line.split(",")
+                try:
+                    t, ex, ey, ez = (float(fields[k]) for k in self.err)
+                except (IndexError, ValueError):
+                    continue
+                if not math.isnan(t):  # a mission-time row (nan before the start)
+                    norm = (ex * ex + ey * ey + ez * ez) ** 0.5
+                    kind = self.run.config.vehicle(vid).role.value
+                    if not math.isnan(norm) and norm > worst.get(kind, (-1.0, ""))[0]:
+                        worst[kind] = (norm, vid)
+                break
+        parts = [
+            f"{name} {worst[role][0]:.3f} m ({worst[role][1]})"
+            for role, name in (("follower", "containment"), ("leader", "tracking"))
+            if role in worst
+        ]
+        return ", max error " + ", ".join(parts) if parts else ""
+
+    def line(self, alive: int) -> str:
+        n = len(self.run.config.vehicles)
+        sample = self.sample()
+        if sample is None:
+            return f"waiting for links: companions running {alive}/{n}"
+        t_bridge, rows = sample
+        phase, up = self.phase(t_bridge, rows)
+        return (
+            f"{phase}: t = {t_bridge - self.offset:.1f} / "
+            f"{self.run.config.mission.duration_s:g} s, {up}/{n} airborne, "
+            f"companions running {alive}/{n}{self.errors()}"
+        )
 
 
 def _latest_time(path: Path) -> float:
@@ -252,7 +484,36 @@ def _latest_time(path: Path) -> float:
     return -1e9
 
 
+def fleet_ports(config: FleetConfig) -> dict[str, dict[str, tuple[str, int]]]:
+    """Per vehicle, the UDP ports of a run as the bridge resolves them: its API (and GCS) link,
+    the companion's ``udpin`` port, the mesh port."""
+    from sitl_bridge.bridge.endpoints import resolve_endpoints
+    from sitl_bridge.config import load_simulation_config
+
+    sitl = load_simulation_config(config).sitl
+    endpoints = {
+        e.vehicle_id: e for e in resolve_endpoints(config, sitl, config.vehicles, sitl.gcs)
+    }
+    out: dict[str, dict[str, tuple[str, int]]] = {}
+    for v in config.vehicles:
+        e = endpoints[v.id]
+        ports = {"bridge": (e.bind[0], e.bind[1])}
+        if e.gcs_bind is not None:
+            ports["gcs"] = (e.gcs_bind[0], e.gcs_bind[1])
+        scheme, _, rest = v.mavlink_url.partition(":")
+        if scheme in ("udpin", "udp"):
+            host, _, port = rest.rpartition(":")
+            ports["companion"] = (host, int(port))
+        ports["mesh"] = (v.mesh_address[0], v.mesh_address[1])
+        out[v.id] = ports
+    return out
+
+
 def _write_processes(run: SitlRun) -> None:
+    try:
+        ports = fleet_ports(run.config)
+    except ConfigError:
+        ports = {}
     entries = {}
     for v in run.config.vehicles:
         child = run.children.get(v.id)
@@ -260,52 +521,63 @@ def _write_processes(run: SitlRun) -> None:
             "pid": None if child is None else child.proc.pid,
             "exit_code": None if child is None else child.exit_code,
             "killed_at_s": None if child is None else child.killed_at,
+            "silent_from_s": None if child is None else child.silent_from,
+            "ended_after_s": None if child is None else child.ended_s,
             "mavlink": v.mavlink_url,
             "mesh": f"{v.mesh_address[0]}:{v.mesh_address[1]}",
+            "ports": {k: f"{h}:{p}" for k, (h, p) in ports.get(v.id, {}).items()},
             "log": None if child is None else str(child.log),
             "flight_log_dir": None if child is None else str(child.flight_log_dir),
         }
     doc = {
         "bridge": {
             "pid": None if run.bridge is None or run.bridge.proc is None else run.bridge.pid,
+            "exit_code": None
+            if run.bridge is None or run.bridge.proc is None
+            else run.bridge.proc.returncode,
             "out": str(run.options.out / "bridge"),
+            "log": str(run.options.out / "logs" / "bridge.log"),
         },
         "companions": entries,
+        "teardown_s": run.teardown_s,
         "config": str(run.config_path),
     }
     (run.options.out / "processes.json").write_text(json.dumps(doc, indent=2) + "\n")
 
 
-def ports_in_use(config: FleetConfig, bind_base_port: int) -> list[str]:
-    """UDP ports of the fleet still bound by someone (after teardown there should be none)."""
-    from companion.link.url import parse_link_url
+def ports_in_use(config: FleetConfig, bind_base_port: int | None = None) -> list[str]:
+    """UDP ports of the fleet still bound by someone (after teardown there should be none).
 
+    The ports are resolved as the bridge does (per-vehicle endpoints, ``udpout`` links, the GCS
+    links); ``bind_base_port`` is not needed for that any more and is accepted for old callers.
+    """
     busy = []
-    for v in config.vehicles:
-        ports = [(v.mesh_address[0], v.mesh_address[1]), ("127.0.0.1", bind_base_port + v.index)]
-        url = parse_link_url(v.mavlink_url)
-        if url.scheme == "udpin":
-            ports.append((url.host, url.port))
-        for host, port in ports:
+    for vid, ports in fleet_ports(config).items():
+        for host, port in ports.values():
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 try:
                     s.bind((host, port))
                 except OSError as exc:
                     if exc.errno != errno.EADDRNOTAVAIL:  # a namespace's address, gone with it
-                        busy.append(f"{v.id} {host}:{port}")
+                        busy.append(f"{vid} {host}:{port}")
     return busy
 
 
 def start_run(config_path: Path, options: SitlOptions) -> SitlRun:
+    # Everything that can be refused is refused before the run directory is created.
+    source = load_fleet_config(config_path)
+    mission_offset_s(source)
+    known = set(source.ids)
+    for vid, _ in options.kill:
+        if vid not in known:
+            raise ConfigError(
+                f"--kill: unknown vehicle {vid!r} (vehicles: {', '.join(source.ids)})"
+            )
     options.out.mkdir(parents=True, exist_ok=True)
     overrides = options.overrides
     if options.mqtt_url is not None:
         overrides = (*overrides, ("mqtt", "url", options.mqtt_url))
     path = effective_config(config_path, options.out, overrides)
-    config = load_fleet_config(path)
+    config = load_fleet_config(path) if path != config_path else source
     mission_offset_s(config)
-    known = set(config.ids)
-    for vid, _ in options.kill:
-        if vid not in known:
-            raise ConfigError(f"--kill: unknown vehicle {vid!r}")
     return SitlRun(config, path, options)

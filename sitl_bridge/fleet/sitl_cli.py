@@ -110,8 +110,13 @@ def _interrupt(signum, frame) -> None:
 
 
 def run(args) -> int:
-    from sitl_bridge.fleet.sitl import SitlOptions, ports_in_use, run_processes, start_run
-    from sitl_bridge.fleet.sitl_score import score_run
+    from sitl_bridge.fleet.sitl import (
+        SitlError,
+        SitlOptions,
+        ports_in_use,
+        run_processes,
+        start_run,
+    )
 
     if args.timeout is not None and not args.timeout > 0:
         raise ConfigError(f"--timeout must be > 0, got {args.timeout:g}")
@@ -132,28 +137,36 @@ def run(args) -> int:
             f"[fleet sitl {time.monotonic() - started:6.1f} s] {line}", file=sys.stderr, flush=True
         )
 
-    if options.netns is None:
-        run_processes(run_, progress=say)
-    else:
-        from sitl_bridge.impairment import ImpairmentError
-
-        # SIGTERM unwinds like Ctrl-C, so the finally blocks remove the namespaces
-        previous = signal.signal(signal.SIGTERM, _interrupt)
-        try:
+    # SIGTERM unwinds like Ctrl-C, so the finally blocks stop every process and remove the
+    # namespaces: a harness stopped by a CI timeout must not leave a fleet flying
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        if options.netns is None:
             run_processes(run_, progress=say)
-        except ImpairmentError as exc:
-            print(f"fleet: error: {exc}", file=sys.stderr)
-            return 3
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-    say("scoring the ground truth")
-    metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
-    from sitl_bridge.config import load_simulation_config
+        else:
+            from sitl_bridge.impairment import ImpairmentError
 
-    busy = ports_in_use(run_.config, load_simulation_config(run_.config).sitl.bind_base_port)
-    if busy:
-        metrics.setdefault("failures", []).append(f"ports still bound: {', '.join(busy)}")
-        status = status or 3
+            try:
+                run_processes(run_, progress=say)
+            except ImpairmentError as exc:
+                print(f"fleet: error: {exc}", file=sys.stderr)
+                return 3
+    except SitlError as exc:
+        print(f"fleet: error: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    busy = ports_in_use(run_.config)
+    if busy:  # before scoring, so metrics.json and report.md say it too
+        message = f"ports still bound after teardown: {', '.join(busy)}"
+        run_.failures.append(message)
+        run_.process_failures.append(message)
+    say("scoring the ground truth")
+    # imported here, not above: scipy and matplotlib take seconds, and a bad argument or an
+    # interrupted run must not wait for them
+    from sitl_bridge.fleet.sitl_score import score_run
+
+    metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
     keys = (
         "min_separation_m",
         "collisions",

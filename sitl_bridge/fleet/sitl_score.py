@@ -8,12 +8,15 @@ companions' own clocks) move the numbers from the idealised loop.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
+from companion.control.safety import parse_safety_section
 from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet.ground_truth import load_bridge_states, merge_flight_logs, record_from_truth
 from sitl_bridge.fleet.metrics import separation
-from sitl_bridge.fleet.rundir import _fmt, score, write_run
+from sitl_bridge.fleet.rundir import _fmt, _jsonable, score, write_run
 from sitl_bridge.fleet.sim import RunOptions, simulate
 from sitl_bridge.fleet.sitl import EXIT_OK, EXIT_PROCESS, EXIT_SAFETY, SitlRun, mission_offset_s
 
@@ -77,6 +80,7 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
         "plant": "six_dof",
         "controller": config.controller.kind.value,
         "collision_avoidance": config.controller.collision_avoidance,
+        "safety_filter": parse_safety_section(config).filter.value,
         "vehicles": len(config.vehicles),
         "failures": list(run.failures),
     }
@@ -99,16 +103,34 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
 
         with (out / "report.md").open("a") as fh:
             fh.write(report_section(details["impairment"]))
-    if written["collisions"] > 0:
+    collided = written["collisions"] > 0
+    if collided:
         run.failures.append(
             f"{written['collisions']} pair-event(s) below {config.fleet.safety_distance_m:g} m"
         )
     written["failures"] = list(run.failures)
-    if any("companion" in f or "bridge" in f or f.startswith("netns") for f in run.failures):
-        status = EXIT_PROCESS if not any("pair-event" in f for f in run.failures) else EXIT_SAFETY
-    else:
-        status = EXIT_OK if not run.failures else EXIT_SAFETY
-    return written, status
+    # write_run wrote the failures known before scoring; the collision verdict joins them
+    (out / "metrics.json").write_text(json.dumps(_jsonable(written), indent=2) + "\n")
+    with (out / "report.md").open("a") as fh:
+        fh.write(_failures_section(run.failures))
+    return written, exit_status(run, collided)
+
+
+def exit_status(run: SitlRun, collided: bool) -> int:
+    """1 when a safety criterion failed (a pair too close, a vehicle lost, the mission not
+    completed), else 3 when a process failed (a companion crashed, the bridge died), else 0.
+    A collision outranks a crash: it is the verdict the run exists for."""
+    if collided:
+        return EXIT_SAFETY
+    if run.process_failures or any(f.startswith("netns") for f in run.failures):
+        return EXIT_PROCESS
+    return EXIT_SAFETY if run.failures else EXIT_OK
+
+
+def _failures_section(failures: list[str]) -> str:
+    lines = ["", "## Failures", ""]
+    lines += [f"- {f}" for f in failures] if failures else ["None: every criterion held."]
+    return "\n".join(lines) + "\n"
 
 
 def _comparison_table(m: dict) -> str:
