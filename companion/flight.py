@@ -138,7 +138,9 @@ class FlightDirector:
             if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
                 log.warning("stream %d at %g Hz refused (result %s)", msg_id, hz, result)
         action = COM_OBL_RC_ACT[self.settings.offboard_loss_action]
-        echoed = await self.ap.set_param("COM_OBL_RC_ACT", action)
+        # Before take-off nothing is urgent: give a busy autopilot (or a loaded SITL host) more
+        # time to echo than a command ack gets.
+        echoed = await self.ap.set_param("COM_OBL_RC_ACT", action, timeout=1.0, retries=5)
         if echoed != action:
             raise FlightError(
                 f"autopilot did not take COM_OBL_RC_ACT = {action} "
@@ -146,7 +148,9 @@ class FlightDirector:
                 "offboard-loss action"
             )
         if self.settings.offboard_loss_timeout_s is not None:
-            echoed = await self.ap.set_param("COM_OF_LOSS_T", self.settings.offboard_loss_timeout_s)
+            echoed = await self.ap.set_param(
+                "COM_OF_LOSS_T", self.settings.offboard_loss_timeout_s, timeout=1.0, retries=5
+            )
             if echoed is None or abs(echoed - self.settings.offboard_loss_timeout_s) > 1e-3:
                 raise FlightError(f"autopilot did not take COM_OF_LOSS_T (read back {echoed})")
         self.setup_done.set()

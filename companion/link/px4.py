@@ -248,7 +248,8 @@ class Px4Autopilot:
 
     async def wait_heartbeat(self, timeout: float) -> None:
         try:
-            await asyncio.wait_for(self._heartbeat_seen.wait(), timeout)
+            async with asyncio.timeout(timeout):
+                await self._heartbeat_seen.wait()
         except TimeoutError:
             raise LinkError(
                 f"{self.link.url}: no heartbeat from autopilot system "
@@ -315,11 +316,11 @@ class Px4Autopilot:
                     )
                 )
                 try:
-                    ack = await asyncio.wait_for(queue.get(), timeout)
+                    ack = await _next(queue, timeout)
                 except TimeoutError:
                     continue
                 if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                    ack = await asyncio.wait_for(queue.get(), 5.0)
+                    ack = await _next(queue, 5.0)
                 return int(ack.result)
             return None
         finally:
@@ -379,7 +380,7 @@ class Px4Autopilot:
                     )
                 )
                 try:
-                    return _decode_param(await asyncio.wait_for(queue.get(), timeout))
+                    return _decode_param(await _next(queue, timeout))
                 except TimeoutError:
                     continue
             return None
@@ -408,12 +409,19 @@ class Px4Autopilot:
                     )
                 )
                 try:
-                    return _decode_param(await asyncio.wait_for(queue.get(), timeout))
+                    return _decode_param(await _next(queue, timeout))
                 except TimeoutError:
                     continue
             return None
         finally:
             self._params.pop(name, None)
+
+
+async def _next(queue: asyncio.Queue, timeout: float):
+    """The next item, or TimeoutError. asyncio.timeout rather than wait_for: on Python 3.11
+    wait_for can swallow a cancellation that arrives together with the item."""
+    async with asyncio.timeout(timeout):
+        return await queue.get()
 
 
 def _decode_param(msg) -> float | int:
