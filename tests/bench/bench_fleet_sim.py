@@ -15,7 +15,7 @@ from companion.config import build_graph, build_mission, load_fleet_config, pars
 from companion.control.formation_containment import FleetState, FormationContainmentController
 from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet.generator import generate
-from sitl_bridge.fleet.sim import RunOptions, simulate
+from sitl_bridge.fleet.sim import RunOptions, simulate, with_safety_filter
 from sitl_bridge.vehicle.plant import warm_up
 from tests.bench.machine import describe
 from tests.conftest import PAPER
@@ -63,17 +63,19 @@ def _rtf(cfg, duration=None) -> tuple[float, float]:
 def test_fleet_sim_real_time_factor():
     warm_up()
     print(f"\nmachine: {describe()}")
-    cfg = load_fleet_config(PAPER)
-    rtf, wall = _rtf(cfg)
-    print(
-        f"paper scenario, 8 vehicles, 6-DOF, 100 Hz control: {rtf:6.1f}x real time "
-        f"({wall:.2f} s for {cfg.mission.duration_s:g} s)"
-    )
+    paper = load_fleet_config(PAPER)
+    for kind in ("off", "cbf"):
+        rtf, wall = _rtf(with_safety_filter(paper, kind))
+        print(
+            f"paper scenario, 8 vehicles, 6-DOF, 100 Hz control, safety filter {kind:>3}: "
+            f"{rtf:6.1f}x real time ({wall:.2f} s for {paper.mission.duration_s:g} s)"
+        )
     for total in (16, 32, 64):
         m = total // 4
         fleet = parse_fleet_config(__import__("tomllib").loads(generate(m, total - m)))
-        rtf, wall = _rtf(fleet, duration=30.0)
-        print(
-            f"generated fleet, {total:2d} vehicles ({m} leaders), 50 Hz control: {rtf:6.1f}x "
-            f"real time ({wall:.2f} s for 30 s)"
-        )
+        for kind in ("off", "cbf"):
+            rtf, wall = _rtf(with_safety_filter(fleet, kind), duration=30.0)
+            print(
+                f"generated fleet, {total:2d} vehicles ({m} leaders), 50 Hz control, "
+                f"safety filter {kind:>3}: {rtf:6.1f}x real time ({wall:.2f} s for 30 s)"
+            )

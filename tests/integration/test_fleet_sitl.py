@@ -27,8 +27,12 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from companion.config import load_fleet_config
+from companion.control.safety import parse_safety_section
+from companion.control.safety.barrier import silent_reach
 from sitl_bridge.fleet.sweep_toml import dumps
 from tests.conftest import REPO, minimal_fleet
 
@@ -142,11 +146,11 @@ def four_vehicles(path: Path, base: int) -> Path:
         "offboard_loss_timeout_s": 0.3,  # COM_OF_LOSS_T: the failsafe engages 0.3 s after
     }
     # The filter on, the killed drone an obstacle once silent for 0.1 s (5 mesh ticks; in
-    # lockstep a live neighbour's packet is never late). Its ball grows at 0.1 m/s: PX4 Hold
-    # keeps the drone in place, and the test checks from the ground truth that the real drone
-    # stays inside that ball. With the default 6 m/s the ball would swallow F2 and L1 (1.2 m
-    # away) within a fifth of a second and they would flee (docs/safety.md, section 5).
-    data["safety"] = {"filter": "cbf", "silent_after_s": 0.1, "silent_speed_m_s": 0.1}
+    # lockstep a live neighbour's packet is never late): a ball around where it was last heard,
+    # sized from its heard speed and command, COM_OF_LOSS_T and Hold's braking
+    # (barrier.silent_reach). The test checks from the ground truth that the real drone stays
+    # inside it.
+    data["safety"] = {"filter": "cbf", "silent_after_s": 0.1}
     data = _place(data, base)
     path.write_text(dumps(data, header=f"test_fleet_sitl, ports {base}..{base + BLOCK - 1}"))
     return path
@@ -483,13 +487,20 @@ def test_killed_follower_falls_back_to_hold_and_the_fleet_flies_on(tmp_path, por
     last = truth[times[-1]]["F1"]
     assert last["armed"] == "1" and last["landed"] == "0"  # hovering, not falling or landing
 
-    # The real drone stays inside the ball the others' filter assumed (it grows at 0.1 m/s
+    # The real drone stays inside the ball the others' filter assumed (barrier.silent_reach
     # from the last state heard, a tick before the first unanswered one; 1 cm for that tick
-    # and the ground truth's 20 ms sampling). Measured: 9 cm of drift in Hold, 3 mm over
-    # 0.1 m/s at worst.
-    p_kill = pos(truth[min(t for t in times if t >= kill_bridge_t)]["F1"])
-    drift = [(t, dist(pos(truth[t]["F1"]), p_kill)) for t in times if t >= kill_bridge_t]
-    assert all(d <= 0.01 + 0.1 * (t - kill_bridge_t) for t, d in drift), max(drift)
+    # and the ground truth's 20 ms sampling).
+    settings = parse_safety_section(load_fleet_config(config))
+    first = truth[min(t for t in times if t >= kill_bridge_t)]["F1"]
+    p_kill = pos(first)
+    v0 = dist(tuple(float(first[k]) for k in ("vx", "vy", "vz")), (0.0, 0.0, 0.0))
+    a0 = dist(tuple(float(first[k]) for k in ("ax_cmd", "ay_cmd", "az_cmd")), (0.0, 0.0, 0.0))
+    a0 = a0 if math.isfinite(a0) else 4.0  # no setpoint recorded: the acceleration limit
+    for t in times:
+        if t >= kill_bridge_t:
+            age = np.array([t - kill_bridge_t + 0.02])
+            reach = silent_reach(settings, age, np.array([v0]), np.array([a0]))[0][0]
+            assert dist(pos(truth[t]["F1"]), p_kill) <= 0.01 + reach, (t, reach)
 
     # The others keep formation and containment to the end of the mission, and every pair
     # (the hovering F1 included) stays apart, landing included.

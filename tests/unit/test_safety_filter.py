@@ -13,9 +13,11 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from companion.config import parse_fleet_config
 from companion.config.schema import CommandLimits
 from companion.control.formation_containment import FleetState
-from companion.control.safety import SafetyFilter, SafetySettings
+from companion.control.safety import SafetyFilter, SafetySettings, parse_safety_section
+from tests.conftest import minimal_fleet
 
 LIMITS = CommandLimits()
 SAFETY_M = 0.2
@@ -191,7 +193,7 @@ def test_a_squeezed_vehicle_gets_the_least_violating_command_within_the_limits()
 def test_a_silent_vehicle_is_a_growing_ball_until_heard_again_or_declared_landed():
     position = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 2.0]])
     state = _state(position, np.zeros((2, 3)), np.zeros((2, 3)))
-    settings_ = SafetySettings()
+    settings_ = SafetySettings(silent_stops=False)  # a failsafe that may fly anywhere (Return)
     h = {}
     for age in (0.0, 0.4, 0.6, 0.8):
         f = SafetyFilter(settings_, LIMITS, SAFETY_M)
@@ -235,3 +237,37 @@ def test_a_non_cooperating_vehicle_leaves_the_whole_constraint_to_the_other():
                  cooperative=np.array([True, cooperative]))  # fmt: skip
         bounds[cooperative] = f.rows([0], f.last_fleet).bound[0, 1]
     assert bounds[True] < 0 and np.isclose(bounds[False], 2 * bounds[True])
+
+
+def test_a_silent_vehicle_that_its_failsafe_stops_is_a_bounded_ball():
+    """Hold or Land: the ball grows while the autopilot flies the last setpoint, then while it
+    brakes, then stays; never faster than the speed limit; continuous throughout."""
+    from companion.control.safety.barrier import silent_reach
+
+    s = SafetySettings(silent_loss_timeout_s=1.0, silent_brake_m_s2=1.5)
+    ages = np.linspace(0.0, 5.0, 2001)
+    speed, command = np.full_like(ages, 0.5), np.full_like(ages, 0.3)
+    reach, rate, accel = silent_reach(s, ages, speed, command)
+    push = 0.3 + s.disturbance_m_s2
+    v1 = 0.5 + push * 1.0
+    final = 0.5 + 0.5 * push + v1**2 / (2 * 1.5)
+    assert np.all(np.diff(reach) >= -1e-12) and np.isclose(reach[-1], final)
+    assert np.max(np.abs(np.diff(reach))) < s.silent_speed_m_s * (ages[1] - ages[0]) + 1e-9
+    assert np.allclose(np.gradient(reach, ages)[5:-5], rate[5:-5], atol=2e-2)  # R' is R's slope
+    assert np.all(accel[ages > 1.0] == 0.0) and np.all(accel[ages < 1.0] == push)
+    assert np.allclose(rate[ages > 1.0 + v1 / 1.5 + 1e-3], 0.0, atol=1e-12)
+    unbounded, _, _ = silent_reach(SafetySettings(silent_stops=False), ages, speed, command)
+    assert np.allclose(unbounded, s.silent_speed_m_s * ages)
+    fast, fast_rate, _ = silent_reach(s, ages, np.full_like(ages, 20.0), command)
+    assert np.all(fast <= s.silent_speed_m_s * ages + 1e-12) and fast_rate.max() <= 6.0
+
+
+def test_the_link_section_decides_whether_a_silent_vehicle_stops():
+    base = minimal_fleet()
+    assert parse_safety_section(parse_fleet_config(base)).silent_stops
+    for action, stops in (("hold", True), ("land", True), ("return", False)):
+        data = minimal_fleet()
+        data["link"] = {"offboard_loss_action": action, "offboard_loss_timeout_s": 0.4}
+        got = parse_safety_section(parse_fleet_config(data))
+        assert got.silent_stops is stops
+        assert np.isclose(got.silent_loss_timeout_s, 0.4 + 1.0 / data["controller"]["rate_hz"])

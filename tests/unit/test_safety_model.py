@@ -79,7 +79,9 @@ def _config(safety: dict):
 
 
 def test_defaults_and_a_full_table_parse():
-    assert parse_safety_section(_config({})) == SafetySettings()
+    config = _config({})
+    tick = 1.0 / config.controller.rate_hz  # COM_OF_LOSS_T (PX4 default 1 s) plus one tick
+    assert parse_safety_section(config) == SafetySettings(silent_loss_timeout_s=1.0 + tick)
     s = parse_safety_section(_config({"filter": "off", "k1": 2, "polygon_sides": 24}))
     assert s.filter is FilterKind.OFF and not s.enabled and s.k1 == 2.0 and s.polygon_sides == 24
 

@@ -51,6 +51,8 @@ class Fleet:
     """(N, 3) y' = v + T a as last heard."""
     position: np.ndarray
     """(N, 3) p as last heard (centre of a silent vehicle's ball)."""
+    velocity: np.ndarray
+    """(N, 3) v as last heard (how fast a silent vehicle's ball starts growing)."""
     command: np.ndarray
     """(N, 3) last broadcast commands (y'' of each vehicle while its state ages)."""
     ages: np.ndarray
@@ -107,9 +109,14 @@ def pair_rows(
         err_j = np.where(silent[None], 0.0, change + delta)
         radius = radius + 0.5 * err_j * stale**2 + 0.5 * delta * (ages[own] ** 2)[:, None]
         err_v = err_j * stale + delta * ages[own][:, None]
+    growth_rate = 0.0
     if any_silent:
-        growth = np.where(silent, s.silent_speed_m_s, 0.0)[None]
-        radius = radius + np.where(silent, s.silent_speed_m_s * ages, 0.0)[None]
+        reach, rate, accel = silent_reach(
+            s, ages, np.linalg.norm(fleet.velocity, axis=1), np.linalg.norm(cmd, axis=1)
+        )
+        growth = np.where(silent, rate, 0.0)[None]
+        growth_rate = np.where(silent, accel, 0.0)[None]
+        radius = radius + np.where(silent, reach, 0.0)[None]
 
     dist = np.sqrt(np.einsum("knd,knd->kn", p, p))
     tiny = dist < 1e-9
@@ -126,7 +133,8 @@ def pair_rows(
     rest = 2.0 * np.maximum(speed - err_v, 0.0) ** 2
     if any_silent:
         h_dot = h_dot - 2.0 * radius * growth
-        rest = rest - 2.0 * growth**2 - 2.0 * safe_dist * np.where(silent, delta, 2.0 * delta)
+        rest = rest - 2.0 * growth**2 - 2.0 * radius * growth_rate
+        rest = rest - 2.0 * safe_dist * np.where(silent, delta, 2.0 * delta)
     else:
         rest = rest - 4.0 * delta * safe_dist
     c = rest + (s.k1 + s.k2) * h_dot + s.k1 * s.k2 * h
@@ -142,3 +150,40 @@ def pair_rows(
     not_self = own[:, None] != np.arange(n)[None]
     considered = heard[None] & not_self & (dist - (radius - keep_out_m) <= s.radius_m)
     return PairRows(normal, bound, considered, np.where(considered, h, np.inf), silent)
+
+
+def silent_reach(
+    settings: SafetySettings, ages: np.ndarray, speed: np.ndarray, command: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How far a silent vehicle may be from where it was last heard: (R, R', R''+), per vehicle.
+
+    Its autopilot flies the last setpoint until COM_OF_LOSS_T (acceleration at most the
+    broadcast command plus the disturbance bound, from the heard speed), then, when the
+    failsafe stops it (Hold, Land), brakes at ``silent_brake_m_s2`` at least and stays. Never
+    more than ``silent_speed_m_s`` times the age. R'' is kept only where positive: a shrinking
+    growth rate only relaxes the barrier.
+    """
+    s = settings
+    vmax = s.silent_speed_m_s
+    linear = (vmax * ages, np.full_like(ages, vmax), np.zeros_like(ages))
+    if not s.silent_stops:
+        return linear
+    t1, brake = s.silent_loss_timeout_s, s.silent_brake_m_s2
+    push = np.minimum(command, vmax) + s.disturbance_m_s2
+    v0 = np.minimum(speed, vmax)
+    flying = np.minimum(ages, t1)
+    reach = v0 * flying + 0.5 * push * flying**2
+    rate = v0 + push * flying
+    accel = np.where(ages < t1, push, 0.0)
+    braking = np.maximum(ages - t1, 0.0)
+    if (braking > 0).any():
+        v1 = v0 + push * t1
+        u = np.minimum(braking, v1 / brake)
+        reach = reach + np.where(braking > 0, v1 * u - 0.5 * brake * u**2, 0.0)
+        rate = np.where(braking > 0, np.maximum(v1 - brake * u, 0.0), rate)
+    bounded = reach <= linear[0]
+    return (
+        np.where(bounded, reach, linear[0]),
+        np.where(bounded, rate, vmax),
+        np.where(bounded, accel, 0.0),
+    )

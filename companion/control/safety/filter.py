@@ -96,6 +96,7 @@ class SafetyFilter:
             flat_position=flat_p,
             flat_velocity=flat_v,
             position=state.position,
+            velocity=state.velocity,
             command=command,
             ages=np.asarray(ages, dtype=float),
             landed=np.zeros(n, dtype=bool) if landed is None else np.asarray(landed, dtype=bool),

@@ -55,6 +55,15 @@ class SafetySettings:
     """State age beyond which a vehicle counts as silent (an obstacle, no longer cooperating)."""
     silent_speed_m_s: float = 6.0
     """Speed at which a silent vehicle's uncertainty ball grows (its autopilot's limit), m/s."""
+    silent_stops: bool = True
+    """The fleet's offboard-loss action stops a silent vehicle (``[link] offboard_loss_action``
+    Hold or Land): its ball stops growing once the failsafe has braked it (section 5)."""
+    silent_loss_timeout_s: float = 1.0
+    """How long a silent vehicle's autopilot keeps flying its last setpoint before the failsafe:
+    ``[link] offboard_loss_timeout_s`` (COM_OF_LOSS_T, PX4 default 1 s) plus one control tick."""
+    silent_brake_m_s2: float = 1.5
+    """Deceleration a stopping silent vehicle is assumed to reach at least, m/s^2 (PX4 Hold
+    brakes at MPC_ACC_HOR, 3 m/s^2 by default; half of it leaves room for wind)."""
     radius_m: float = 6.0
     """Vehicles farther than this (predicted centre distance) are not considered, m."""
     polygon_sides: int = 16
@@ -85,6 +94,8 @@ def parse_safety_section(config: FleetConfig) -> SafetySettings:
         actuation_lag_z_s=_seconds(r, "actuation_lag_z_s", d.actuation_lag_z_s),
         silent_after_s=r.number("silent_after_s", d.silent_after_s, positive=True),
         silent_speed_m_s=r.number("silent_speed_m_s", d.silent_speed_m_s, non_negative=True),
+        silent_brake_m_s2=r.number("silent_brake_m_s2", d.silent_brake_m_s2, positive=True),
+        **_silent_failsafe(config),
         radius_m=r.number("radius_m", d.radius_m, positive=True),
         polygon_sides=r.integer("polygon_sides", d.polygon_sides, minimum=8, maximum=64),
     )
@@ -98,6 +109,21 @@ def parse_safety_section(config: FleetConfig) -> SafetySettings:
             f"got {out.radius_m:g}"
         )
     return out
+
+
+def _silent_failsafe(config: FleetConfig) -> dict:
+    """What PX4 does with a vehicle whose companion fell silent, from the fleet's ``[link]``
+    (read raw here: the link parser opens key files, and this package does no I/O)."""
+    link = config.subsystem_tables.get("link", {})
+    action = link.get("offboard_loss_action", "hold")
+    timeout = link.get("offboard_loss_timeout_s", 1.0)
+    if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not timeout > 0:
+        timeout = 1.0  # the link parser reports the bad value; assume PX4's default here
+    tick = 1.0 / config.controller.rate_hz
+    return {
+        "silent_stops": action in ("hold", "land"),
+        "silent_loss_timeout_s": float(timeout) + tick,
+    }
 
 
 def _seconds(r: TableReader, name: str, default: float) -> float:
