@@ -257,7 +257,10 @@ class ControlLoop:
             xi = (*own.position, own.yaw)
             decision = self.policy.update(t, self._fresh, desired=self._last_desired, own=xi)
         if decision is None or decision.action is DegradationAction.NOMINAL:
-            output = self.controller.step(t, self._state, self.dt)
+            state = self._state
+            if decision is not None and decision.decoupled:
+                state = self.controller.at_containment_points(state, decision.decoupled)
+            output = self.controller.step(t, state, self.dt)
             self._last_desired = output.desired[0].copy()
             return output, decision
         target = np.array(

@@ -122,6 +122,7 @@ class FormationContainmentController:
         self._leaders = leaders
         self._followers = followers
         self._w = graph.containment_weights
+        self._follower_row = {int(j): r for r, j in enumerate(followers)}
         self._yaw_reference = np.argmax(self._w, axis=1) if self._w.size else np.zeros(0, int)
         self._l_n = graph.l_n
         ff = graph.adjacency[np.ix_(followers, followers)]
@@ -158,6 +159,39 @@ class FormationContainmentController:
         e[:, 3] = wrap(e[:, 3])
         e_dot = w @ xi_dot[lead] - xi_dot[fol]
         return desired, e, e_dot
+
+    def at_containment_points(self, state: FleetState, vehicles) -> FleetState:
+        """A copy of ``state`` with the followers ``vehicles`` (config indices) moved to their
+        containment points, moving as those points move.
+
+        Their containment errors are then zero, so the expanded error's coupling to them
+        vanishes and the others' laws fly on the leaders alone: what a follower's neighbours do
+        once it is lost for good (docs/mesh.md). A containment point depends on the leaders
+        only, so nothing else changes.
+        """
+        out = FleetState(
+            state.position.copy(),
+            state.velocity.copy(),
+            state.yaw.copy(),
+            state.yaw_rate.copy(),
+            state.acceleration.copy(),
+        )
+        rows = [self._follower_row[v] for v in vehicles if v in self._follower_row]
+        if not rows:
+            return out
+        n = len(state.yaw)
+        xi, xi_dot = np.empty((n, 4)), np.empty((n, 4))
+        xi[:, :3], xi[:, 3] = state.position, state.yaw
+        xi_dot[:, :3], xi_dot[:, 3] = state.velocity, state.yaw_rate
+        desired, _, _ = self.containment(xi, xi_dot)
+        desired_dot = self._w @ xi_dot[self._leaders]
+        desired_acc = self._w @ state.acceleration[self._leaders]
+        for r in rows:
+            j = self._followers[r]
+            out.position[j], out.yaw[j] = desired[r, :3], desired[r, 3]
+            out.velocity[j], out.yaw_rate[j] = desired_dot[r, :3], desired_dot[r, 3]
+            out.acceleration[j] = desired_acc[r]
+        return out
 
     # -- one control step --------------------------------------------------------------------
 

@@ -9,16 +9,23 @@ returned decision. The policy, in full:
   uses its graph neighbours and, through its containment point, every leader with a non-zero
   containment weight for it or for one of its follower neighbours
   (:func:`control_dependencies`).
-- **NOMINAL → HOLD.** As soon as any dependency is unusable (lost, or never heard), the follower
-  holds its *last safe desired state*: the desired state ``xi_dc`` of the last step at which all
-  its dependencies were usable (its own position if there never was one). Holding, not
-  extrapolating: a stale neighbour's state must not steer it.
+- **A follower neighbour lost → decoupled, still NOMINAL.** A follower's containment point
+  depends on the leaders only; its follower neighbours enter through the expanded error's
+  coupling and their feed-forward. When one of them is unusable, the law flies on with that
+  neighbour assumed at its own containment point (zero error, no coupling:
+  :meth:`FormationContainmentController.at_containment_points`), so a dead follower cannot
+  freeze the ones that listened to it; keeping clear of it is the safety filter's job.
+- **NOMINAL → HOLD.** As soon as a *leader* it depends on is unusable (lost, or never heard),
+  the follower holds its *last safe desired state*: the desired state ``xi_dc`` of the last
+  step at which all its leaders were usable (its own position if there never was one).
+  Holding, not extrapolating: a stale leader's state must not steer it.
 - **HOLD → LAND.** If every leader it depends on is unusable, it keeps holding for
   ``hold_before_land_s`` (the leaders may come back) and then lands where it is. LAND is
   final: it is not undone when the leaders return; an operator ``start`` (:meth:`reset`) is
   needed.
-- **HOLD → NOMINAL.** When every dependency has been usable again for ``resume_after_s``
-  continuously, it resumes the control law (hysteresis against a flapping link).
+- **HOLD → NOMINAL.** When every leader it depends on has been usable again for
+  ``resume_after_s`` continuously, it resumes the control law (hysteresis against a flapping
+  link).
 """
 
 from __future__ import annotations
@@ -59,6 +66,8 @@ class DegradationDecision:
     """[x, y, z, yaw] to hold when not NOMINAL (last safe desired state); None if unknown."""
     since: float | None
     """Mission time the current HOLD/LAND began (None when NOMINAL)."""
+    decoupled: tuple[int, ...] = ()
+    """Config indices of unusable follower dependencies, assumed at their containment points."""
 
     @property
     def degraded(self) -> bool:
@@ -96,6 +105,7 @@ class DegradationPolicy:
         self.index = index
         self.dependencies = tuple(sorted(control_dependencies(graph, index)))
         self.leader_dependencies = tuple(d for d in self.dependencies if graph.is_leader[d])
+        self.follower_dependencies = tuple(d for d in self.dependencies if not graph.is_leader[d])
         self.hold_before_land_s = hold_before_land_s
         self.resume_after_s = resume_after_s
         self.reset()
@@ -119,6 +129,7 @@ class DegradationPolicy:
         self._usable_since: float | None = None
         self._safe: tuple[float, float, float, float] | None = None
         self._reason = ""
+        self._decoupled: tuple[int, ...] = ()
 
     def update(
         self,
@@ -133,7 +144,8 @@ class DegradationPolicy:
         the safe one while NOMINAL); ``own`` the vehicle's own [x, y, z, yaw], the hold target
         when no safe desired state was ever recorded.
         """
-        bad = tuple(self.ids[d] for d in self.dependencies if not usable[d])
+        self._decoupled = tuple(d for d in self.follower_dependencies if not usable[d])
+        bad = tuple(self.ids[d] for d in self.leader_dependencies if not usable[d])
         all_leaders = bool(self.leader_dependencies) and all(
             not usable[d] for d in self.leader_dependencies
         )
@@ -181,8 +193,17 @@ class DegradationPolicy:
 
     def _decision(self, bad: tuple[str, ...]) -> DegradationDecision:
         nominal = self._action is DegradationAction.NOMINAL
+        lost_followers = tuple(self.ids[d] for d in self._decoupled)
+        reason = self._reason
+        if nominal and lost_followers:
+            reason = f"decoupled from {', '.join(lost_followers)}"
         return DegradationDecision(
-            self._action, self._reason, bad, None if nominal else self._safe, self._since
+            self._action,
+            reason,
+            bad + lost_followers,
+            None if nominal else self._safe,
+            self._since,
+            self._decoupled,
         )
 
 

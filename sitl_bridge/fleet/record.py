@@ -69,6 +69,19 @@ class FlightRecord:
         """A copy holding only the filled samples where ``mask`` (over ``count``) is true."""
         return self._with(lambda series: series[: self.count][mask], int(np.count_nonzero(mask)))
 
+    def without(self, drop: set[str]) -> FlightRecord:
+        """A copy of the filled samples without the vehicles in ``drop`` (lost ones, say)."""
+        keep = [i for i, vid in enumerate(self.ids) if vid not in drop]
+        out = self._with(
+            lambda series: (
+                series[: self.count] if series.ndim == 1 else series[: self.count][:, keep]
+            ),
+            self.count,
+        )
+        out.ids = tuple(self.ids[i] for i in keep)
+        out.roles = tuple(self.roles[i] for i in keep)
+        return out
+
     def _with(self, take, count: int) -> FlightRecord:
         out = FlightRecord.__new__(FlightRecord)
         out.ids, out.roles, out.capacity, out.count = self.ids, self.roles, count, count

@@ -32,6 +32,16 @@ COMPARED = (
 )
 
 
+SURVIVOR_KEYS = (
+    "containment_error_rms_m",
+    "tracking_error_rms_m",
+    "containment_error_max_steady_m",
+    "iae",
+    "hull_inside_fraction",
+    "follower_min_separation_m",
+)
+
+
 def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     """Write the run directory; returns (metrics, exit status)."""
     config, out = run.config, run.options.out
@@ -84,6 +94,15 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
         "vehicles": len(config.vehicles),
         "failures": list(run.failures),
     }
+    lost = {c.vehicle for c in run.children.values() if c.killed_at is not None}
+    if lost and len(lost) < len(config.vehicles):
+        # The fleet's own score: a lost vehicle's autopilot flies its failsafe, not the mission,
+        # so its errors say nothing about how the others kept the formation around it.
+        rest = score(record.without(lost), config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+        details["without_lost"] = {
+            "vehicles_excluded": sorted(lost),
+            **{k: rest[k] for k in SURVIVOR_KEYS},
+        }
     if run.netns is not None:
         from sitl_bridge.fleet.sitl_netns import mesh_observed
 

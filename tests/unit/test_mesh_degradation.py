@@ -89,3 +89,57 @@ def test_degraded_from_the_start_holds_its_own_position() -> None:
     p = _mini_policy()
     d = p.update(0.0, [True, False, True], own=[4.0, 5.0, 0.0, 1.0])
     assert d.action is HOLD and d.hold_target == (4.0, 5.0, 0.0, 1.0)
+
+
+def test_a_lost_follower_neighbour_decouples_instead_of_holding() -> None:
+    """In the paper's graph some followers listen to followers: a dead one must not freeze them."""
+    config = load_fleet_config(PAPER)
+    graph = build_graph(config)
+    ids = list(graph.ids)
+    listener = next(v for v in config.vehicles if any(n.startswith("F") for n in v.neighbours))
+    lost = next(n for n in listener.neighbours if n.startswith("F"))
+    policy = DegradationPolicy(graph, listener.index)
+    usable = np.ones(len(ids), dtype=bool)
+    assert policy.update(0.0, usable, desired=[0.0, 0.0, 1.0, 0.0]).decoupled == ()
+    usable[ids.index(lost)] = False
+    d = policy.update(0.1, usable, desired=[0.1, 0.0, 1.0, 0.0])
+    assert d.action is NOMINAL and d.decoupled == (ids.index(lost),)
+    assert lost in d.unusable and lost in d.reason
+    leader = next(n for n in listener.neighbours if n.startswith("L"))
+    usable[ids.index(leader)] = False  # a leader as well: that one still holds
+    d = policy.update(0.2, usable)
+    assert d.action is HOLD and leader in d.unusable
+
+
+def test_a_decoupled_neighbour_sits_at_its_containment_point() -> None:
+    from companion.config import build_mission
+    from companion.control.formation_containment import (
+        FleetState,
+        FormationContainmentController,
+    )
+
+    config = load_fleet_config(PAPER)
+    graph = build_graph(config)
+    law = FormationContainmentController(graph, build_mission(config), config.controller)
+    rng = np.random.default_rng(3)
+    n = len(graph.ids)
+    state = FleetState(
+        rng.normal(0, 1, (n, 3)),
+        rng.normal(0, 0.3, (n, 3)),
+        rng.normal(0, 1, n),
+        rng.normal(0, 0.1, n),
+        rng.normal(0, 1, (n, 4)),
+    )
+    j = int(graph.follower_index[1])
+    before = state.position.copy()
+    moved = law.at_containment_points(state, [j])
+    xi = np.column_stack([moved.position, moved.yaw])
+    xi_dot = np.column_stack([moved.velocity, moved.yaw_rate])
+    _, e, e_dot = law.containment(xi, xi_dot)
+    assert np.allclose(e[1], 0.0) and np.allclose(e_dot[1], 0.0)
+    others = [k for k in range(n) if k != j]
+    assert np.array_equal(moved.position[others], state.position[others])  # nobody else moved
+    assert np.array_equal(state.position, before)  # and the input was not touched
+    leaders = graph.leader_index
+    w_row = graph.containment_weights[1]
+    assert np.allclose(moved.acceleration[j], w_row @ state.acceleration[leaders])
