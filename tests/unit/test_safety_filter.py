@@ -244,18 +244,22 @@ def test_a_silent_vehicle_that_its_failsafe_stops_is_a_bounded_ball():
     brakes, then stays; never faster than the speed limit; continuous throughout."""
     from companion.control.safety.barrier import silent_reach
 
-    s = SafetySettings(silent_loss_timeout_s=1.0, silent_brake_m_s2=1.5)
+    s = SafetySettings(silent_loss_timeout_s=1.0, silent_brake_m_s2=1.5, silent_hold_m=0.1)
     ages = np.linspace(0.0, 5.0, 2001)
     speed, command = np.full_like(ages, 0.5), np.full_like(ages, 0.3)
     reach, rate, accel = silent_reach(s, ages, speed, command)
     push = 0.3 + s.disturbance_m_s2
     v1 = 0.5 + push * 1.0
-    final = 0.5 + 0.5 * push + v1**2 / (2 * 1.5)
+    final = 0.5 + 0.5 * push + v1**2 / (2 * 1.5) + 0.1
     assert np.all(np.diff(reach) >= -1e-12) and np.isclose(reach[-1], final)
     assert np.max(np.abs(np.diff(reach))) < s.silent_speed_m_s * (ages[1] - ages[0]) + 1e-9
-    assert np.allclose(np.gradient(reach, ages)[5:-5], rate[5:-5], atol=2e-2)  # R' is R's slope
+    stop = 1.0 + max(v1 / 1.5, 0.5)
+    smooth = (np.abs(ages - 1.0) > 0.01) & (np.abs(ages - stop) > 0.01)
+    smooth[:5] = smooth[-5:] = False
+    slope = np.gradient(reach, ages)
+    assert np.allclose(slope[smooth], rate[smooth], atol=2e-2)  # R' is R's slope
     assert np.all(accel[ages > 1.0] == 0.0) and np.all(accel[ages < 1.0] == push)
-    assert np.allclose(rate[ages > 1.0 + v1 / 1.5 + 1e-3], 0.0, atol=1e-12)
+    assert np.allclose(rate[ages > stop + 1e-3], 0.0, atol=1e-12)
     unbounded, _, _ = silent_reach(SafetySettings(silent_stops=False), ages, speed, command)
     assert np.allclose(unbounded, s.silent_speed_m_s * ages)
     fast, fast_rate, _ = silent_reach(s, ages, np.full_like(ages, 20.0), command)

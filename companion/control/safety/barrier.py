@@ -159,7 +159,8 @@ def silent_reach(
 
     Its autopilot flies the last setpoint until COM_OF_LOSS_T (acceleration at most the
     broadcast command plus the disturbance bound, from the heard speed), then, when the
-    failsafe stops it (Hold, Land), brakes at ``silent_brake_m_s2`` at least and stays. Never
+    failsafe stops it (Hold, Land), brakes at ``silent_brake_m_s2`` at least and stays, within
+    ``silent_hold_m`` of its stop point (ramped in while it brakes). Never
     more than ``silent_speed_m_s`` times the age. R'' is kept only where positive: a shrinking
     growth rate only relaxes the barrier.
     """
@@ -181,6 +182,10 @@ def silent_reach(
         u = np.minimum(braking, v1 / brake)
         reach = reach + np.where(braking > 0, v1 * u - 0.5 * brake * u**2, 0.0)
         rate = np.where(braking > 0, np.maximum(v1 - brake * u, 0.0), rate)
+        # Wandering about the stop point in wind, ramped in over the braking (or 0.5 s).
+        ramp = np.maximum(v1 / brake, 0.5)
+        reach = reach + s.silent_hold_m * np.minimum(braking / ramp, 1.0)
+        rate = rate + np.where((braking > 0) & (braking < ramp), s.silent_hold_m / ramp, 0.0)
     bounded = reach <= linear[0]
     return (
         np.where(bounded, reach, linear[0]),

@@ -64,6 +64,9 @@ class SafetySettings:
     silent_brake_m_s2: float = 1.5
     """Deceleration a stopping silent vehicle is assumed to reach at least, m/s^2 (PX4 Hold
     brakes at MPC_ACC_HOR, 3 m/s^2 by default; half of it leaves room for wind)."""
+    silent_hold_m: float = 0.1
+    """How far a stopped silent vehicle may wander from its stop point in wind, m (PX4 Hold in
+    the paper's moderate turbulence: 3 cm measured); added while it brakes."""
     radius_m: float = 6.0
     """Vehicles farther than this (predicted centre distance) are not considered, m."""
     polygon_sides: int = 16
@@ -95,6 +98,7 @@ def parse_safety_section(config: FleetConfig) -> SafetySettings:
         silent_after_s=r.number("silent_after_s", d.silent_after_s, positive=True),
         silent_speed_m_s=r.number("silent_speed_m_s", d.silent_speed_m_s, non_negative=True),
         silent_brake_m_s2=r.number("silent_brake_m_s2", d.silent_brake_m_s2, positive=True),
+        silent_hold_m=r.number("silent_hold_m", d.silent_hold_m, non_negative=True),
         **_silent_failsafe(config),
         radius_m=r.number("radius_m", d.radius_m, positive=True),
         polygon_sides=r.integer("polygon_sides", d.polygon_sides, minimum=8, maximum=64),
