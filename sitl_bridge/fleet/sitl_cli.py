@@ -140,6 +140,9 @@ def run(args) -> int:
     # SIGTERM unwinds like Ctrl-C, so the finally blocks stop every process and remove the
     # namespaces: a harness stopped by a CI timeout must not leave a fleet flying
     previous = signal.signal(signal.SIGTERM, _interrupt)
+    # Ctrl-C must stop the fleet even when this process inherited SIGINT ignored (a command
+    # started with `&` by a non-interactive shell, as CI runners and scripts do)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         if options.netns is None:
             run_processes(run_, progress=say)
@@ -156,6 +159,7 @@ def run(args) -> int:
         return 3
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     busy = ports_in_use(run_.config)
     if busy:  # before scoring, so metrics.json and report.md say it too
         message = f"ports still bound after teardown: {', '.join(busy)}"

@@ -108,9 +108,10 @@ def _place(data: dict, base: int, params: dict | None = None) -> dict:
     return data
 
 
-def three_vehicles(path: Path, base: int) -> Path:
+def three_vehicles(path: Path, base: int, mission_s: float = MISSION_S) -> Path:
     """conftest's minimal fleet: L1 (1, 0), L2 (-1, 0), F1 from (0, -1) to their midpoint."""
     data = _place(minimal_fleet(), base)
+    data["mission"]["duration_s"] = mission_s
     data["fleet"]["name"] = "sitl3"
     path.write_text(dumps(data, header=f"test_fleet_sitl, ports {base}..{base + BLOCK - 1}"))
     return path
@@ -540,7 +541,9 @@ def _mission_time(out: Path) -> float:
 def test_ctrl_c_mid_flight_stops_every_process_and_frees_every_port(
     tmp_path, port_block, harnesses
 ):
-    config = three_vehicles(tmp_path / "fleet.toml", port_block())
+    # a long mission: on a quiet host lockstep flies 10 s in about 2 s of wall time, and the
+    # interrupt must land mid-flight
+    config = three_vehicles(tmp_path / "fleet.toml", port_block(), mission_s=120.0)
     out = tmp_path / "run"
     h = harnesses(config, out)
     deadline = time.monotonic() + 180.0
