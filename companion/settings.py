@@ -83,7 +83,13 @@ class LinkSettings:
     """How local positions map to the fleet's world frame (see :class:`LocalFrameRule`)."""
 
 
-def parse_link_section(config: FleetConfig) -> LinkSettings:
+PX4_COM_OF_LOSS_T_S = 1.0
+"""PX4's default COM_OF_LOSS_T: what an autopilot does when ``offboard_loss_timeout_s`` is unset."""
+
+
+def parse_link_section(config: FleetConfig, read_key: bool = True) -> LinkSettings:
+    """``[link]`` -> :class:`LinkSettings`. ``read_key=False`` skips the signing-key file (the
+    one part that touches the disk), for pure code that only needs the failsafe settings."""
     r = TableReader(config.subsystem_tables.get("link", {}), "link")
     d = LinkSettings()
     actions = [a.value for a in AutopilotAction]
@@ -104,13 +110,20 @@ def parse_link_section(config: FleetConfig) -> LinkSettings:
         arm_lead_s=r.number("arm_lead_s", d.arm_lead_s, positive=True, maximum=30.0),
         land_at_end=r.boolean("land_at_end", d.land_at_end),
         stream_rate_hz=r.number("stream_rate_hz", None, positive=True, maximum=500.0),
-        signing_key=_signing_key(r, config),
+        signing_key=_signing_key(r, config) if read_key else _skip_key(r),
         local_frame=LocalFrameRule(
             r.string("local_frame", d.local_frame.value, choices=[x.value for x in LocalFrameRule])
         ),
     )
     r.done()
     return settings
+
+
+def _skip_key(r: TableReader) -> None:
+    for key in ("signing_key", "signing_key_file"):
+        if r.has(key):
+            r.raw(key)
+    return None
 
 
 def _signing_key(r: TableReader, config: FleetConfig) -> bytes | None:

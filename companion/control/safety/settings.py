@@ -13,6 +13,7 @@ from enum import StrEnum
 
 from companion.config.reader import ConfigError, TableReader
 from companion.config.schema import FleetConfig
+from companion.settings import PX4_COM_OF_LOSS_T_S, AutopilotAction, parse_link_section
 
 
 class FilterKind(StrEnum):
@@ -116,17 +117,12 @@ def parse_safety_section(config: FleetConfig) -> SafetySettings:
 
 
 def _silent_failsafe(config: FleetConfig) -> dict:
-    """What PX4 does with a vehicle whose companion fell silent, from the fleet's ``[link]``
-    (read raw here: the link parser opens key files, and this package does no I/O)."""
-    link = config.subsystem_tables.get("link", {})
-    action = link.get("offboard_loss_action", "hold")
-    timeout = link.get("offboard_loss_timeout_s", 1.0)
-    if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not timeout > 0:
-        timeout = 1.0  # the link parser reports the bad value; assume PX4's default here
-    tick = 1.0 / config.controller.rate_hz
+    """What PX4 does with a vehicle whose companion fell silent, from the fleet's ``[link]``."""
+    link = parse_link_section(config, read_key=False)
+    timeout = link.offboard_loss_timeout_s or PX4_COM_OF_LOSS_T_S
     return {
-        "silent_stops": action in ("hold", "land"),
-        "silent_loss_timeout_s": float(timeout) + tick,
+        "silent_stops": link.offboard_loss_action in (AutopilotAction.HOLD, AutopilotAction.LAND),
+        "silent_loss_timeout_s": timeout + 1.0 / config.controller.rate_hz,
     }
 
 
