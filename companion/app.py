@@ -200,7 +200,8 @@ class Companion:
                     )
                     flight.cancel()
                     with contextlib.suppress(Exception):
-                        await asyncio.wait_for(director.shutdown(), 5.0)
+                        async with asyncio.timeout(5.0):  # not wait_for (3.11, see px4._next)
+                            await director.shutdown()
                     result = EXIT_INTERRUPTED
                 elif flight.done() and not flight.cancelled() and flight.exception() is None:
                     result = EXIT_OK if flight.result() is FlightPhase.DONE else EXIT_FLIGHT

@@ -12,6 +12,7 @@ over the radio: each companion evaluates it locally, so all of them must read th
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import time
 from dataclasses import dataclass
@@ -68,8 +69,6 @@ class Pacer:
     """
 
     def __init__(self, lockstep: bool, poll_s: float = 0.02, stall_factor: float = 20.0) -> None:
-        import asyncio
-
         self.lockstep = lockstep
         self.poll_s = poll_s
         self.stall_factor = stall_factor
@@ -84,8 +83,6 @@ class Pacer:
         return self._sim_now if self.lockstep else time.monotonic()
 
     async def pause(self) -> None:
-        import asyncio
-
         if not self.lockstep:
             await asyncio.sleep(self.poll_s)
             return

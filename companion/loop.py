@@ -303,38 +303,21 @@ class ControlLoop:
             if info is None
             else (int(info.intervened[0]), float(info.correction[0]), int(info.infeasible[0]))
         )
-        if step.output is not None:
-            row = StepRecord.from_output(
-                step.mission_time,
-                step.phase.value,
-                own.position,
-                own.velocity,
-                own.yaw,
-                own.yaw_rate,
-                step.output,
-                ages=step.ages,
-                degradation=degradation,
-                loop_ms=loop_ms,
-                late_ms=late_ms,
-                state_boot_ms=own.time_boot_ms,
-                extra=extra,
-            )
-            row = dataclasses.replace(row, command=(*step.acceleration, row.command[3]))
+        head = (step.mission_time, step.phase.value, own.position, own.velocity, own.yaw)
+        tail = {
+            "ages": step.ages,
+            "degradation": degradation,
+            "loop_ms": loop_ms,
+            "late_ms": late_ms,
+            "state_boot_ms": own.time_boot_ms,
+            "extra": extra,
+        }
+        if step.output is None:
+            row = StepRecord(*head, own.yaw_rate, **tail)
         else:
-            row = StepRecord(
-                step.mission_time,
-                step.phase.value,
-                own.position,
-                own.velocity,
-                own.yaw,
-                own.yaw_rate,
-                ages=step.ages,
-                degradation=degradation,
-                loop_ms=loop_ms,
-                late_ms=late_ms,
-                state_boot_ms=own.time_boot_ms,
-                extra=extra,
-            )
+            row = StepRecord.from_output(*head, own.yaw_rate, step.output, **tail)
+            # what was sent: the safety filter's command, not the law's
+            row = dataclasses.replace(row, command=(*step.acceleration, row.command[3]))
         self.recorder.record(row)
 
     def _last_line(self, acc: np.ndarray, yaw_rate: float) -> tuple[np.ndarray, float]:

@@ -56,6 +56,17 @@ class FleetState:
     def zeros(cls, n: int) -> FleetState:
         return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 4)))
 
+    def copy(self) -> FleetState:
+        return FleetState(*(np.array(a, dtype=float) for a in self._arrays()))
+
+    def assign(self, other: FleetState) -> None:
+        """Copy ``other`` into these arrays in place (a buffer reused every step)."""
+        for mine, theirs in zip(self._arrays(), other._arrays(), strict=True):
+            mine[...] = theirs
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.position, self.velocity, self.yaw, self.yaw_rate, self.acceleration)
+
 
 @dataclass
 class ControlOutput:
@@ -169,13 +180,7 @@ class FormationContainmentController:
         once it is lost for good (docs/mesh.md). A containment point depends on the leaders
         only, so nothing else changes.
         """
-        out = FleetState(
-            state.position.copy(),
-            state.velocity.copy(),
-            state.yaw.copy(),
-            state.yaw_rate.copy(),
-            state.acceleration.copy(),
-        )
+        out = state.copy()
         rows = [self._follower_row[v] for v in vehicles if v in self._follower_row]
         if not rows:
             return out

@@ -130,7 +130,7 @@ def simulate(
         acceleration, command = out.acceleration, out.command
         if safety is not None:
             if first:
-                _copy_state(heard, state)
+                heard.assign(state)
                 first = False
             heard.acceleration[...] = broadcast
             acceleration, info = safety.filter(t, agents, heard, ages, out.acceleration)
@@ -138,7 +138,7 @@ def simulate(
             command[:, :3] = acceleration
         broadcast[...] = command
         if safety is not None:
-            _copy_state(heard, state)
+            heard.assign(state)
         air = wind.sample(t, plant.position, plant.velocity)
 
         if k % record_every == 0:
@@ -180,10 +180,3 @@ def simulate(
         section.collision_avoidance,
         FilterKind.OFF if safety is None else FilterKind.CBF,
     )
-
-
-def _copy_state(target: FleetState, source: FleetState) -> None:
-    target.position[...] = source.position
-    target.velocity[...] = source.velocity
-    target.yaw[...] = source.yaw
-    target.yaw_rate[...] = source.yaw_rate
