@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
 from companion.config import ConfigError, load_fleet_config
+from sitl_bridge.fleet.cli_args import add_law_overrides, add_safety_switch
 
 
 class _Parser(argparse.ArgumentParser):
@@ -30,23 +32,15 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("config", type=Path)
     s.add_argument("--out", type=Path, required=True, help="run directory to write")
     s.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
-    s.add_argument(
-        "--controller", choices=["sgasmc", "asmc", "pid"], help="override [controller] kind"
-    )
-    s.add_argument(
-        "--no-avoidance",
-        action="store_true",
-        help="plain containment error (collision_avoidance = false)",
-    )
+    add_law_overrides(s)
     s.add_argument("--duration", type=float, help="stop after this many seconds")
-    _safety_switch(s)
 
     k = sub.add_parser("compare", help="PID vs ASMC vs SGASMC on one scenario and seed")
     k.add_argument("config", type=Path)
     k.add_argument("--out", type=Path, required=True)
     k.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
     k.add_argument("--duration", type=float, help="stop each run after this many seconds")
-    _safety_switch(k)
+    add_safety_switch(k)
 
     w = sub.add_parser(
         "sweep", help="Monte Carlo: random draws flown plain, expanded and expanded + filter"
@@ -71,17 +65,13 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _safety_switch(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--safety",
-        choices=["cbf", "off"],
-        help="override [safety] filter (off = the paper's method alone)",
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
+    # Ctrl-C must stop a run even when this process inherited SIGINT ignored (started with `&`
+    # by a non-interactive shell, as CI runners and scripts do): fleet sitl and sweep own
+    # processes that have to be torn down
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return _COMMANDS[args.command](args)
     except ConfigError as exc:
@@ -161,17 +151,9 @@ def _sim(args) -> int:
 
 
 def _summary(m: dict, out: Path) -> None:
-    keys = (
-        "min_separation_m",
-        "collisions",
-        "containment_error_rms_m",
-        "tracking_error_rms_m",
-        "iae",
-        "control_effort",
-        "hull_inside_fraction",
-        "real_time_factor",
-    )
-    print(json.dumps({k: m.get(k) for k in keys}, indent=1))
+    from sitl_bridge.fleet.metrics import HEADLINE
+
+    print(json.dumps({k: m.get(k) for k in (*HEADLINE, "real_time_factor")}, indent=1))
     print(f"wrote {out}/ (states.csv, metrics.json, report.md, plots)")
 
 

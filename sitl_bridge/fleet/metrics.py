@@ -42,6 +42,18 @@ def pair_distances(position: np.ndarray) -> np.ndarray:
     return np.linalg.norm(diff, axis=-1)
 
 
+HEADLINE = (
+    "min_separation_m",
+    "collisions",
+    "containment_error_rms_m",
+    "tracking_error_rms_m",
+    "iae",
+    "control_effort",
+    "hull_inside_fraction",
+)
+"""The scores a run is summarised by, on the terminal and in the sitl-vs-sim table."""
+
+
 def separation(record: FlightRecord, safety_m: float, airborne_m: float):
     """-> (min separation, (i, j), time, collision events, per-sample min)."""
     n = len(record.ids)

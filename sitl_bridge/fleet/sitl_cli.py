@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from companion.config import ConfigError
+from sitl_bridge.fleet.cli_args import add_law_overrides
 
 
 def add_parser(sub) -> None:
@@ -22,19 +23,7 @@ def add_parser(sub) -> None:
     )
     clock.add_argument("--realtime", action="store_true", help="follow the wall clock")
     s.add_argument("--mqtt", metavar="URL", help="operator broker for every companion")
-    s.add_argument(
-        "--controller", choices=["sgasmc", "asmc", "pid"], help="override [controller] kind"
-    )
-    s.add_argument(
-        "--no-avoidance",
-        action="store_true",
-        help="plain containment error (collision_avoidance = false)",
-    )
-    s.add_argument(
-        "--safety",
-        choices=["cbf", "off"],
-        help="override [safety] filter (off = the paper's method alone)",
-    )
+    add_law_overrides(s)
     s.add_argument(
         "--kill",
         action="append",
@@ -140,9 +129,6 @@ def run(args) -> int:
     # SIGTERM unwinds like Ctrl-C, so the finally blocks stop every process and remove the
     # namespaces: a harness stopped by a CI timeout must not leave a fleet flying
     previous = signal.signal(signal.SIGTERM, _interrupt)
-    # Ctrl-C must stop the fleet even when this process inherited SIGINT ignored (a command
-    # started with `&` by a non-interactive shell, as CI runners and scripts do)
-    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         if options.netns is None:
             run_processes(run_, progress=say)
@@ -159,7 +145,6 @@ def run(args) -> int:
         return 3
     finally:
         signal.signal(signal.SIGTERM, previous)
-        signal.signal(signal.SIGINT, previous_int)
     busy = ports_in_use(run_.config)
     if busy:  # before scoring, so metrics.json and report.md say it too
         message = f"ports still bound after teardown: {', '.join(busy)}"
@@ -168,19 +153,11 @@ def run(args) -> int:
     say("scoring the ground truth")
     # imported here, not above: scipy and matplotlib take seconds, and a bad argument or an
     # interrupted run must not wait for them
+    from sitl_bridge.fleet.metrics import HEADLINE
     from sitl_bridge.fleet.sitl_score import score_run
 
     metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
-    keys = (
-        "min_separation_m",
-        "collisions",
-        "containment_error_rms_m",
-        "tracking_error_rms_m",
-        "iae",
-        "control_effort",
-        "real_time_factor",
-        "failures",
-    )
+    keys = (*HEADLINE, "real_time_factor", "failures")
     if options.netns is not None:
         imp = metrics.get("impairment", {})
         link, mesh = imp.get("link", {}), imp.get("mesh", {})

@@ -15,21 +15,12 @@ import numpy as np
 from companion.control.safety import parse_safety_section
 from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet.ground_truth import load_bridge_states, merge_flight_logs, record_from_truth
-from sitl_bridge.fleet.metrics import separation
+from sitl_bridge.fleet.metrics import HEADLINE, separation
 from sitl_bridge.fleet.rundir import _fmt, _jsonable, score, write_run
 from sitl_bridge.fleet.sim import RunOptions, simulate
 from sitl_bridge.fleet.sitl import EXIT_OK, EXIT_PROCESS, EXIT_SAFETY, SitlRun, mission_offset_s
 
-COMPARED = (
-    "min_separation_m",
-    "collisions",
-    "containment_error_rms_m",
-    "tracking_error_rms_m",
-    "iae",
-    "control_effort",
-    "hull_inside_fraction",
-    "max_gain",
-)
+COMPARED = (*HEADLINE, "max_gain")
 
 
 SURVIVOR_KEYS = (
