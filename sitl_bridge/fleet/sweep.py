@@ -36,21 +36,11 @@ from sitl_bridge.fleet.sweep_toml import dumps
 class RunCounter(ProgressBar):
     """The progress bar counting runs instead of simulated seconds."""
 
-    def __call__(self, done: float, total: float) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self._last < 0.2 and done < total:
-            return
-        self._last = now
-        frac = 0.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
-        filled = round(frac * self.width)
+    redraw_s = 0.2
+
+    def describe(self, done: float, total: float, frac: float, now: float) -> str:
         minutes = max(now - self._start, 1e-9) / 60.0
-        self.stream.write(
-            f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {done:.0f} / "
-            f"{total:.0f} runs  ({done / minutes:5.1f} runs/min)"
-        )
-        self.stream.flush()
+        return f"{done:.0f} / {total:.0f} runs  ({done / minutes:5.1f} runs/min)"
 
 
 @contextmanager
