@@ -3,12 +3,25 @@
 from __future__ import annotations
 
 import copy
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "configs" / "paper.toml"
+
+
+def run_fleet(*args, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``fleet ARGS...`` as a real process from the repository root, output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "sitl_bridge.fleet.cli", *map(str, args)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def minimal_fleet() -> dict:

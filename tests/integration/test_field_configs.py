@@ -2,14 +2,12 @@
 
 import secrets
 import shutil
-import subprocess
-import sys
 
 import pytest
 
 from companion.config import load_fleet_config
 from companion.settings import LocalFrameRule, StartRule, parse_link_section
-from tests.conftest import REPO
+from tests.conftest import REPO, run_fleet
 
 FIELD = sorted((REPO / "configs" / "field").glob("*.toml"))
 
@@ -30,13 +28,7 @@ def _install(tmp_path, source):
 
 
 def _check(path):
-    return subprocess.run(
-        [sys.executable, "-m", "sitl_bridge.fleet.cli", "check", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=REPO,
-    )
+    return run_fleet("check", path, timeout=120)
 
 
 @pytest.mark.parametrize("source", FIELD, ids=[p.name for p in FIELD])

@@ -3,8 +3,6 @@
 import csv
 import io
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -15,7 +13,7 @@ from sitl_bridge.fleet.metrics import hull_distance
 from sitl_bridge.fleet.progress import ProgressBar
 from sitl_bridge.fleet.rundir import score
 from sitl_bridge.fleet.sim import RunOptions, simulate, with_safety_filter
-from tests.conftest import PAPER, REPO
+from tests.conftest import PAPER, run_fleet
 
 CONTRACT_METRICS = {
     "min_separation_m",
@@ -29,14 +27,7 @@ CONTRACT_METRICS = {
 }
 
 
-def _fleet(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "sitl_bridge.fleet.cli", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+_fleet = run_fleet
 
 
 @pytest.fixture(scope="module")

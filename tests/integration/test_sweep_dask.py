@@ -8,24 +8,15 @@ from __future__ import annotations
 
 import json
 import logging
-import subprocess
-import sys
 
 import pytest
 
-from tests.conftest import PAPER, REPO
+from tests.conftest import PAPER, run_fleet
 
 DURATION = "6"
 
 
-def _fleet(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "sitl_bridge.fleet.cli", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+_fleet = run_fleet
 
 
 @pytest.fixture(scope="module")

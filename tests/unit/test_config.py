@@ -1,13 +1,11 @@
 """Fleet files: every bad input is one clear line naming the key or vehicle; good ones load."""
 
 import math
-import subprocess
-import sys
 
 import pytest
 
 from companion.config import ConfigError, Role, load_fleet_config, parse_fleet_config
-from tests.conftest import PAPER, REPO, minimal_fleet
+from tests.conftest import PAPER, minimal_fleet, run_fleet
 
 
 def _with(change):
@@ -127,13 +125,7 @@ def test_broken_toml_and_missing_file(tmp_path):
 
 
 def _fleet(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "sitl_bridge.fleet.cli", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    return run_fleet(*args, timeout=120)
 
 
 @pytest.mark.parametrize(
