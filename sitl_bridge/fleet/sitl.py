@@ -545,12 +545,9 @@ def _write_processes(run: SitlRun) -> None:
     (run.options.out / "processes.json").write_text(json.dumps(doc, indent=2) + "\n")
 
 
-def ports_in_use(config: FleetConfig, bind_base_port: int | None = None) -> list[str]:
-    """UDP ports of the fleet still bound by someone (after teardown there should be none).
-
-    The ports are resolved as the bridge does (per-vehicle endpoints, ``udpout`` links, the GCS
-    links); ``bind_base_port`` is not needed for that any more and is accepted for old callers.
-    """
+def ports_in_use(config: FleetConfig) -> list[str]:
+    """UDP ports of the fleet still bound by someone (after teardown there should be none),
+    resolved as the bridge does (per-vehicle endpoints, ``udpout`` links, the GCS links)."""
     busy = []
     for vid, ports in fleet_ports(config).items():
         for host, port in ports.values():

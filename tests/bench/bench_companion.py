@@ -137,7 +137,6 @@ def test_companion_deadlines_latency_memory(tmp_path):
         f"{100 * flight.cpu_fraction('bridge', 0.0, SECONDS):.0f} % of one core, companions "
         f"{100 * cpu:.0f} % in all"
     )
-    from sitl_bridge.config import load_simulation_config
 
-    busy = ports_in_use(run.config, load_simulation_config(run.config).sitl.bind_base_port)
+    busy = ports_in_use(run.config)
     assert not busy, f"ports still bound after teardown: {busy}"

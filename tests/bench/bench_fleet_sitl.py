@@ -29,7 +29,6 @@ import time
 import numpy as np
 import pytest
 
-from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet.generator import generate
 from sitl_bridge.fleet.sitl import ports_in_use
 from tests.bench.machine import describe
@@ -105,5 +104,5 @@ def test_fleet_sitl_lockstep_real_time_factor(tmp_path, n):
             f"{np.nanmax(steady) if np.isfinite(steady).any() else float('nan'):.1f} MB; "
             f"{np.nansum(hwm):.0f} MB peak for the {n} companions"
         )
-    busy = ports_in_use(run.config, load_simulation_config(run.config).sitl.bind_base_port)
+    busy = ports_in_use(run.config)
     assert not busy, f"ports still bound after teardown: {busy}"

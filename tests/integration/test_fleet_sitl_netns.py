@@ -74,7 +74,7 @@ def assert_all_gone(out: Path, config_path: Path) -> None:
     pids.append(processes["bridge"]["pid"])
     assert pids and not [p for p in pids if p and running(p)]
     source = load_fleet_config(config_path)
-    assert ports_in_use(source, base_port(config_path)) == []
+    assert ports_in_use(source) == []
     if metrics:
         assert metrics["impairment"]["leftovers"] is False
 
@@ -83,12 +83,6 @@ def companion_logs(out: Path) -> str:
     return "".join(
         f"\n--- {log.name}\n" + log.read_text()[-1500:] for log in sorted(out.glob("logs/*.log"))
     )
-
-
-def base_port(config_path: Path) -> int:
-    import tomllib
-
-    return tomllib.loads(config_path.read_text())["sitl"]["bind_base_port"]
 
 
 @pytest.mark.parametrize(
