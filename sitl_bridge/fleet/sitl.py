@@ -206,7 +206,7 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
         _write_processes(run)
         truth = out / "bridge" / "states.csv"
         watch = _Watch(run, truth, offset)
-        last_report = 0.0
+        last_report, last_phase = 0.0, ""
         progress_t, progress_wall = -math.inf, time.monotonic()
         while True:
             now = _latest_time(truth) - offset
@@ -220,9 +220,11 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             for child in run.children.values():
                 if child.ended_s is None and child.proc.poll() is not None:
                     child.ended_s = time.monotonic() - started
-            if time.monotonic() - last_report > 2.0:
-                last_report = time.monotonic()
-                say(watch.line(len(alive)))
+            line = watch.line(len(alive))
+            phase = line.split(":", 1)[0]
+            if phase != last_phase or time.monotonic() - last_report > 2.0:
+                last_report, last_phase = time.monotonic(), phase
+                say(line)  # every phase as it starts, and the live figures every 2 s
             if not alive:
                 break
             if run.bridge.proc.poll() is not None:
