@@ -45,6 +45,7 @@ from companion.settings import (
     AutopilotAction,
     LinkSettings,
     LocalFrameRule,
+    handshake_backoff,
     parse_link_section,
 )
 
@@ -108,6 +109,7 @@ class Companion:
                 local_frame=_known_local_frame(self.settings, vehicle),
             )
             ap.pacer = Pacer(lockstep=options.lockstep)
+            ap.backoff, ap.param_backoff = handshake_backoff(self.settings)
             director = FlightDirector(
                 ap, self.settings, clock, mission.duration_s, config.controller.rate_hz
             )

@@ -16,6 +16,7 @@ from enum import StrEnum
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.clock import MissionClock, Pacer
+from companion.link.handshake import same_value
 from companion.link.px4 import Px4Autopilot, Px4Mode
 from companion.link.url import LinkError
 from companion.settings import COM_OBL_RC_ACT, AutopilotAction, LinkSettings, StartRule
@@ -137,22 +138,11 @@ class FlightDirector:
             result = await self.ap.request_interval(msg_id, hz)
             if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
                 log.warning("stream %d at %g Hz refused (result %s)", msg_id, hz, result)
-        action = COM_OBL_RC_ACT[self.settings.offboard_loss_action]
-        # Before take-off nothing is urgent: give a busy autopilot (or a loaded SITL host) more
-        # time to echo than a command ack gets.
-        echoed = await self.ap.set_param("COM_OBL_RC_ACT", action, timeout=1.0, retries=5)
-        if echoed != action:
-            raise FlightError(
-                f"autopilot did not take COM_OBL_RC_ACT = {action} "
-                f"(read back {echoed}); refusing to fly with an unknown "
-                "offboard-loss action"
-            )
+        await self._write_param(
+            "COM_OBL_RC_ACT", COM_OBL_RC_ACT[self.settings.offboard_loss_action]
+        )
         if self.settings.offboard_loss_timeout_s is not None:
-            echoed = await self.ap.set_param(
-                "COM_OF_LOSS_T", self.settings.offboard_loss_timeout_s, timeout=1.0, retries=5
-            )
-            if echoed is None or abs(echoed - self.settings.offboard_loss_timeout_s) > 1e-3:
-                raise FlightError(f"autopilot did not take COM_OF_LOSS_T (read back {echoed})")
+            await self._write_param("COM_OF_LOSS_T", float(self.settings.offboard_loss_timeout_s))
         self.setup_done.set()
         deadline = self.pacer.deadline(self.settings.health_timeout_s)
         while self.ap.state is None or not self._healthy():
@@ -172,6 +162,22 @@ class FlightDirector:
                     retries=1,
                 )
             await self.pacer.pause()
+
+    async def _write_param(self, name: str, value: float | int) -> None:
+        """Write, and if no echo matched within the deadline, read back before giving up: a
+        loaded PX4 drops echoes, and flying with an unknown failsafe is not an option."""
+        echoed = await self.ap.set_param(name, value)
+        if echoed is not None and same_value(echoed, value):
+            return
+        read = await self.ap.get_param(name)
+        if read is not None and same_value(read, value):
+            log.info("%s = %s confirmed by read-back (echo %s)", name, value, echoed)
+            return
+        raise FlightError(
+            f"autopilot did not take {name} = {value} within "
+            f"{self.settings.param_deadline_s:g} s (echo {echoed}, read back {read}); "
+            "refusing to fly with an unknown offboard-loss failsafe"
+        )
 
     def _healthy(self) -> bool:
         status = self.ap.telemetry.sys_status
@@ -250,10 +256,24 @@ class FlightDirector:
             await self._hand_over(action, "operator")
 
     async def _hand_over(self, action: AutopilotAction, why: str) -> None:
+        """Give the vehicle to PX4's mode, asking again until its HEARTBEAT shows it: until
+        then the phase (and the control loop) stays as it is, so a refused LAND never leaves
+        a vehicle uncommanded. Stops asking once the vehicle is down and disarmed."""
         mode = PX4_MODE_OF[action]
-        ok = await self.ap.set_mode(mode)
-        if not ok:
-            log.error("autopilot refused %s", mode.name)
+        refusals = 0
+        while not await self.ap.set_mode(mode):
+            t = self.ap.telemetry
+            if not t.armed and t.landed:
+                break
+            refusals += 1
+            log.error(
+                "autopilot refused %s for %g s (mode %s, %d time%s): asking again",
+                mode.name,
+                self.settings.handshake_deadline_s,
+                t.mode.name,
+                refusals,
+                "" if refusals == 1 else "s",
+            )
         phase = FlightPhase.LANDING if action is AutopilotAction.LAND else FlightPhase.HOLDING
         self._enter(phase, why)
 

@@ -12,6 +12,7 @@ from enum import StrEnum
 from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
+from companion.link.handshake import Backoff
 
 
 class StartRule(StrEnum):
@@ -81,6 +82,34 @@ class LinkSettings:
     """MAVLink 2 signing key (32 bytes) from ``signing_key`` (hex) or ``signing_key_file``."""
     local_frame: LocalFrameRule = LocalFrameRule.GPS_ORIGIN
     """How local positions map to the fleet's world frame (see :class:`LocalFrameRule`)."""
+    handshake_deadline_s: float = 15.0
+    """How long a mode change, arming, disarming, LAND or HOLD is re-asked before it counts as
+    refused (a loaded PX4 confirmed OFFBOARD about 3 s after the request)."""
+    handshake_first_wait_s: float = 1.2
+    """Wait for the HEARTBEAT's confirmation after the first request (PX4 sends it at 1 Hz)."""
+    handshake_max_wait_s: float = 3.0
+    """Longest wait between two requests (each wait is 1.5 times the previous one)."""
+    param_deadline_s: float = 15.0
+    """How long a parameter write or read-back is re-sent before it counts as not taken."""
+    frame_horizontal_tolerance_m: float = 3.0
+    """Largest distance between the autopilot's home and the vehicle's ``initial`` position in
+    the fleet file's frame before the companion refuses to fly (GNSS-grade; SIH's float
+    latitude alone moves a home by up to 0.2 m)."""
+    frame_vertical_tolerance_m: float = 10.0
+    """Largest difference between the autopilot's home altitude and the fleet origin's
+    altitude (plus ``initial`` z) before the companion refuses to fly. Heights are always
+    taken relative to the vehicle's own home, so a smaller mismatch changes no height."""
+
+
+def handshake_backoff(settings: LinkSettings) -> tuple[Backoff, Backoff]:
+    """Retry schedules of modes/arming and of parameters from ``[link]``."""
+    modes = Backoff(
+        settings.handshake_deadline_s,
+        min(settings.handshake_first_wait_s, settings.handshake_max_wait_s),
+        settings.handshake_max_wait_s,
+    )
+    params = Backoff(settings.param_deadline_s, 1.0, max(1.0, settings.handshake_max_wait_s))
+    return modes, params
 
 
 PX4_COM_OF_LOSS_T_S = 1.0
@@ -114,9 +143,23 @@ def parse_link_section(config: FleetConfig, read_key: bool = True) -> LinkSettin
         local_frame=LocalFrameRule(
             r.string("local_frame", d.local_frame.value, choices=[x.value for x in LocalFrameRule])
         ),
+        **_handshake_keys(r, d),
     )
     r.done()
     return settings
+
+
+def _handshake_keys(r: TableReader, d: LinkSettings) -> dict:
+    """The retry and tolerance keys (each positive and bounded)."""
+    bounds = {
+        "handshake_deadline_s": 300.0,
+        "handshake_first_wait_s": 30.0,
+        "handshake_max_wait_s": 60.0,
+        "param_deadline_s": 300.0,
+        "frame_horizontal_tolerance_m": 1000.0,
+        "frame_vertical_tolerance_m": 1000.0,
+    }
+    return {k: r.number(k, getattr(d, k), positive=True, maximum=m) for k, m in bounds.items()}
 
 
 def _skip_key(r: TableReader) -> None:

@@ -141,6 +141,19 @@ class SitlSection:
     """``[sitl.params]``: boot values of PX4 parameters, for every vehicle."""
     endpoints: dict[str, SitlEndpoints] = field(default_factory=dict)
     """``[sitl.endpoints.<id>]``: per-vehicle endpoint overrides."""
+    boot_offsets_s: dict[str, float] = field(default_factory=dict)
+    """``[sitl.boot_offsets_s]``: vehicle id -> how much further its autopilot's boot clock
+    reads than the bridge's (seconds, whole ms; real PX4 instances boot seconds apart)."""
+    home_alt_offsets_m: dict[str, float] = field(default_factory=dict)
+    """``[sitl.home_alt_offsets_m]``: vehicle id -> its home (and EKF origin) this much above
+    ``[fleet.origin]`` altitude (PX4 SIH's 489.4 m against a file's 488 m is 1.4)."""
+    commander_delay_s: float = 0.0
+    """Every autopilot decides mode changes and arming this long (simulated) after the
+    request, as a loaded PX4 did (~3 s); 0 = at once."""
+    missed_param_echoes: int = 0
+    """Every autopilot loses its first this many parameter answers (a loaded PX4)."""
+    refused_lands: int = 0
+    """Every autopilot refuses its first this many LAND requests (a companion must retry)."""
 
 
 @dataclass(frozen=True)
@@ -268,8 +281,23 @@ def _sitl(r: TableReader, config: FleetConfig, sim: SimSection) -> SitlSection:
         ),
         params=_sitl_params(r.table("params")),
         endpoints=_sitl_endpoints(r.table("endpoints"), config),
+        boot_offsets_s=_per_vehicle(r.table("boot_offsets_s"), config, 3600.0),
+        home_alt_offsets_m=_per_vehicle(r.table("home_alt_offsets_m"), config, 1000.0),
+        commander_delay_s=r.number("commander_delay_s", 0.0, non_negative=True, maximum=60.0),
+        missed_param_echoes=r.integer("missed_param_echoes", 0, minimum=0, maximum=1000),
+        refused_lands=r.integer("refused_lands", 0, minimum=0, maximum=1000),
     )
     r.done()
+    return out
+
+
+def _per_vehicle(r: TableReader, config: FleetConfig, bound: float) -> dict[str, float]:
+    """A table of numbers keyed by vehicle id, each within ±bound."""
+    out = {vid: r.number(vid, minimum=-bound, maximum=bound) for vid in config.ids if r.has(vid)}
+    try:
+        r.done()
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; its keys are vehicle ids") from None
     return out
 
 

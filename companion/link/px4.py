@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import frames
 from companion.clock import Pacer
 from companion.link.connection import MavlinkConnection
+from companion.link.handshake import PARAM_BACKOFF, Backoff, param_exchange
 from companion.link.url import LinkError
 
 
@@ -159,6 +160,10 @@ class Px4Autopilot:
         self._learn_frame = local_frame is None
         self.pacer = Pacer(lockstep=False)
         """Replaced by the companion's shared pacer (lockstep: waits count ticks)."""
+        self.backoff = Backoff()
+        """Retry schedule of mode changes and arming ([link] handshake_*)."""
+        self.param_backoff = PARAM_BACKOFF
+        """Retry schedule of parameter writes and reads ([link] param_*)."""
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -326,13 +331,17 @@ class Px4Autopilot:
         finally:
             self._acks.pop(command, None)
 
-    async def set_mode(self, mode: Px4Mode, timeout: float = 3.0) -> bool:
-        """Ask for a mode and confirm it from the heartbeat (the ack alone proves nothing)."""
+    async def set_mode(self, mode: Px4Mode, deadline_s: float | None = None) -> bool:
+        """Ask for a mode until the HEARTBEAT shows it (the ack alone proves nothing), re-asking
+        with a growing wait until ``deadline_s`` (default ``backoff.deadline_s``): a loaded PX4
+        confirms seconds late, and a refusal (a mode not available yet) may clear."""
         main, sub = mode.value
-        deadline = self.pacer.deadline(timeout)
-        while not self.pacer.expired(deadline):
+        deadline = self.pacer.deadline(deadline_s or self.backoff.deadline_s)
+        for wait in self.backoff.waits():
             if self.telemetry.mode is mode:
                 return True
+            if self.pacer.expired(deadline):
+                return False
             await self.command(
                 mavlink.MAV_CMD_DO_SET_MODE,
                 mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -340,24 +349,37 @@ class Px4Autopilot:
                 sub,
                 retries=1,
             )
-            if await self._wait_for(lambda: self.telemetry.mode is mode, 1.2):
+            if await self._wait_for(lambda: self.telemetry.mode is mode, wait, deadline):
                 return True
-        return self.telemetry.mode is mode
+        return False  # pragma: no cover (waits() never ends)
 
-    async def arm(self, timeout: float = 3.0) -> bool:
-        result = await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
-            return False
-        return await self._wait_for(lambda: self.telemetry.armed, timeout)
+    async def arm(self, deadline_s: float | None = None) -> bool:
+        return await self._arming(True, deadline_s)
 
-    async def disarm(self, timeout: float = 3.0) -> bool:
-        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-        return await self._wait_for(lambda: not self.telemetry.armed, timeout)
+    async def disarm(self, deadline_s: float | None = None) -> bool:
+        return await self._arming(False, deadline_s)
 
-    async def _wait_for(self, predicate, timeout: float) -> bool:
+    async def _arming(self, armed: bool, deadline_s: float | None) -> bool:
+        """COMPONENT_ARM_DISARM until the HEARTBEAT shows the wanted state; a rejection
+        ("system not ready") is retried with the same growing wait, UNSUPPORTED is final."""
+        deadline = self.pacer.deadline(deadline_s or self.backoff.deadline_s)
+        for wait in self.backoff.waits():
+            if self.telemetry.armed is armed:
+                return True
+            if self.pacer.expired(deadline):
+                return False
+            result = await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, int(armed))
+            if result == mavlink.MAV_RESULT_UNSUPPORTED:
+                return False
+            # Accepted, unanswered or refused for now: watch the HEARTBEAT, then ask again.
+            if await self._wait_for(lambda: self.telemetry.armed is armed, wait, deadline):
+                return True
+        return False  # pragma: no cover (waits() never ends)
+
+    async def _wait_for(self, predicate, timeout: float, bound=None) -> bool:
         deadline = self.pacer.deadline(timeout)
         while not predicate():
-            if self.pacer.expired(deadline):
+            if self.pacer.expired(deadline) or (bound is not None and self.pacer.expired(bound)):
                 return False
             await self.pacer.pause()
         return True
@@ -368,51 +390,42 @@ class Px4Autopilot:
 
     # -- parameters --------------------------------------------------------------------------
 
-    async def get_param(
-        self, name: str, timeout: float = ACK_TIMEOUT_S, retries: int = ACK_RETRIES
-    ) -> float | int | None:
-        queue = self._params.setdefault(name, asyncio.Queue())
-        try:
-            for _ in range(retries):
-                self.link.send(
-                    self.link.codec.param_request_read_encode(
-                        self.target_system, self.target_component, name.encode(), -1
-                    )
+    async def get_param(self, name: str, backoff: Backoff | None = None) -> float | int | None:
+        """PARAM_REQUEST_READ, re-sent with a growing wait until PX4 answers or the deadline."""
+
+        def request() -> None:
+            self.link.send(
+                self.link.codec.param_request_read_encode(
+                    self.target_system, self.target_component, name.encode(), -1
                 )
-                try:
-                    return _decode_param(await _next(queue, timeout))
-                except TimeoutError:
-                    continue
-            return None
-        finally:
-            self._params.pop(name, None)
+            )
+
+        return await self._param_exchange(name, request, None, backoff or self.param_backoff)
 
     async def set_param(
-        self,
-        name: str,
-        value: float | int,
-        timeout: float = ACK_TIMEOUT_S,
-        retries: int = ACK_RETRIES,
+        self, name: str, value: float | int, backoff: Backoff | None = None
     ) -> float | int | None:
-        """PARAM_SET (INT32 byte-wise as PX4 expects); returns the value PX4 echoes."""
+        """PARAM_SET (INT32 byte-wise as PX4 expects), re-sent until PX4 echoes the value or
+        the deadline; returns the last value echoed (None if PX4 never answered)."""
         if isinstance(value, int):
             ptype = mavlink.MAV_PARAM_TYPE_INT32
             encoded = struct.unpack("<f", struct.pack("<i", value))[0]
         else:
             ptype, encoded = mavlink.MAV_PARAM_TYPE_REAL32, float(value)
+
+        def request() -> None:
+            self.link.send(
+                self.link.codec.param_set_encode(
+                    self.target_system, self.target_component, name.encode(), encoded, ptype
+                )
+            )
+
+        return await self._param_exchange(name, request, value, backoff or self.param_backoff)
+
+    async def _param_exchange(self, name, request, wanted, backoff: Backoff):
         queue = self._params.setdefault(name, asyncio.Queue())
         try:
-            for _ in range(retries):
-                self.link.send(
-                    self.link.codec.param_set_encode(
-                        self.target_system, self.target_component, name.encode(), encoded, ptype
-                    )
-                )
-                try:
-                    return _decode_param(await _next(queue, timeout))
-                except TimeoutError:
-                    continue
-            return None
+            return await param_exchange(queue, request, wanted, backoff, _decode_param)
         finally:
             self._params.pop(name, None)
 

@@ -106,6 +106,8 @@ def _set_mode(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     mode = nav_state_for(int(p2), sub)
     if mode is None:
         return Outcome(mavlink.MAV_RESULT_DENIED, f"unknown mode {int(p2)}/{sub}")
+    if mode is NavState.LAND and v.refuse_land():
+        return _LAND_REFUSED
     return v.commander.request_mode(mode, v.offboard_valid())
 
 
@@ -119,7 +121,14 @@ def _takeoff(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return v.commander.request_mode(NavState.TAKEOFF, v.offboard_valid())
 
 
+_LAND_REFUSED = Outcome(
+    mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Switching to Land is currently not available"
+)
+
+
 def _land(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+    if v.refuse_land():
+        return _LAND_REFUSED
     return v.commander.request_mode(NavState.LAND, v.offboard_valid())
 
 

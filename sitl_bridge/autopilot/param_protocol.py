@@ -30,8 +30,14 @@ class ParamService:
     """Answers one vehicle's parameter traffic, on the link each request came from."""
 
     def __init__(
-        self, store: ParamStore, counters: Counters, notify: Callable[[int, str], None]
+        self,
+        store: ParamStore,
+        counters: Counters,
+        notify: Callable[[int, str], None],
+        missed_echoes: int = 0,
     ) -> None:
+        """``missed_echoes``: the first this many single answers are lost (a loaded PX4)."""
+        self.missed_echoes = missed_echoes
         self.store = store
         self._counters = counters
         self._notify = notify
@@ -54,7 +60,7 @@ class ParamService:
         if name == HASH_CHECK:
             link.send(self._hash_message())
         elif name is not None and name in self.store:
-            link.send(self.value_message(name))
+            self._answer(name, link)
         else:
             self._counters.inc("param_unknown")
 
@@ -70,6 +76,13 @@ class ParamService:
         except ParamError as exc:
             self._counters.inc("param_refused")
             self._notify(mavlink.MAV_SEVERITY_WARNING, f"Param set refused: {exc}")
+        self._answer(name, link)
+
+    def _answer(self, name: str, link: Link) -> None:
+        if self.missed_echoes > 0:
+            self.missed_echoes -= 1
+            self._counters.inc("param_echo_missed")
+            return
         link.send(self.value_message(name))
 
     def value_message(self, name: str):

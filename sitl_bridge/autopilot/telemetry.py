@@ -116,21 +116,21 @@ def extended_sys_state(v: EmulatedPx4, s: Snapshot, i: int):
 def attitude(v: EmulatedPx4, s: Snapshot, i: int):
     r, p, y = s.euler[i]
     wx, wy, wz = s.rates_frd[i]
-    return mavlink.MAVLink_attitude_message(_ms(s.now_us), r, p, y, wx, wy, wz)
+    return mavlink.MAVLink_attitude_message(_ms(v.boot_us(s.now_us)), r, p, y, wx, wy, wz)
 
 
 def attitude_quaternion(v: EmulatedPx4, s: Snapshot, i: int):
     q = s.q_ned[i]
     wx, wy, wz = s.rates_frd[i]
     return mavlink.MAVLink_attitude_quaternion_message(
-        _ms(s.now_us), q[0], q[1], q[2], q[3], wx, wy, wz, [0.0, 0.0, 0.0, 0.0]
+        _ms(v.boot_us(s.now_us)), q[0], q[1], q[2], q[3], wx, wy, wz, [0.0, 0.0, 0.0, 0.0]
     )
 
 
 def local_position_ned(v: EmulatedPx4, s: Snapshot, i: int):
     x, y, z = s.pos_ned[i]
     vx, vy, vz = s.vel_ned[i]
-    return mavlink.MAVLink_local_position_ned_message(_ms(s.now_us), x, y, z, vx, vy, vz)
+    return mavlink.MAVLink_local_position_ned_message(_ms(v.boot_us(s.now_us)), x, y, z, vx, vy, vz)
 
 
 def odometry(v: EmulatedPx4, s: Snapshot, i: int):
@@ -138,7 +138,7 @@ def odometry(v: EmulatedPx4, s: Snapshot, i: int):
     vx, vy, vz = s.vel_body[i]
     wx, wy, wz = s.rates_frd[i]
     return mavlink.MAVLink_odometry_message(
-        s.now_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z,
+        v.boot_us(s.now_us), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z,
         list(s.q_ned[i]), vx, vy, vz, wx, wy, wz, _NAN_COV, _NAN_COV, 0,
         mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
     )  # fmt: skip
@@ -146,9 +146,11 @@ def odometry(v: EmulatedPx4, s: Snapshot, i: int):
 
 def global_position_int(v: EmulatedPx4, s: Snapshot, i: int):
     lat, lon, alt = s.lla[i]
+    alt += v.alt_lift
     vn, ve, vd = s.vel_ned[i]
+    t_ms, rel = _ms(v.boot_us(s.now_us)), s.pos_enu[i, 2] - v.home_enu[2]
     return mavlink.MAVLink_global_position_int_message(
-        _ms(s.now_us), _deg7(lat), _deg7(lon), _mm(alt), _mm(s.pos_enu[i, 2] - v.home_enu[2]),
+        t_ms, _deg7(lat), _deg7(lon), _mm(alt), _mm(rel),
         round(vn * 100), round(ve * 100), round(vd * 100),
         round(s.heading_deg[i] * 100) % 36000,
     )  # fmt: skip
@@ -156,8 +158,9 @@ def global_position_int(v: EmulatedPx4, s: Snapshot, i: int):
 
 def gps_raw_int(v: EmulatedPx4, s: Snapshot, i: int):
     lat, lon, alt = s.lla[i]
+    alt += v.alt_lift
     return mavlink.MAVLink_gps_raw_int_message(
-        s.now_us, mavlink.GPS_FIX_TYPE_3D_FIX, _deg7(lat), _deg7(lon), _mm(alt), 80, 120,
+        v.boot_us(s.now_us), mavlink.GPS_FIX_TYPE_3D_FIX, _deg7(lat), _deg7(lon), _mm(alt), 80, 120,
         round(s.ground_speed[i] * 100), round(s.course_deg[i] * 100) % 36000, 12,
         _mm(alt), 500, 800, 200, 0, 0,
     )  # fmt: skip
@@ -165,21 +168,34 @@ def gps_raw_int(v: EmulatedPx4, s: Snapshot, i: int):
 
 def gps_global_origin(v: EmulatedPx4, s: Snapshot, i: int):
     lat, lon, alt = v.origin_lla
-    return mavlink.MAVLink_gps_global_origin_message(_deg7(lat), _deg7(lon), _mm(alt), s.now_us)
+    return mavlink.MAVLink_gps_global_origin_message(
+        _deg7(lat), _deg7(lon), _mm(alt), v.boot_us(s.now_us)
+    )
 
 
 def home_position(v: EmulatedPx4, s: Snapshot, i: int):
     lat, lon, alt = frames.enu_to_geodetic(v.geodetic, v.home_enu)
     x, y, z = v.local.to_ned(v.home_enu)
     return mavlink.MAVLink_home_position_message(
-        _deg7(lat), _deg7(lon), _mm(alt), x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.now_us
+        _deg7(lat),
+        _deg7(lon),
+        _mm(alt),
+        x,
+        y,
+        z,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        v.boot_us(s.now_us),
     )
 
 
 def altitude(v: EmulatedPx4, s: Snapshot, i: int):
-    amsl = s.lla[i, 2]
+    amsl = s.lla[i, 2] + v.alt_lift
+    t_us, rel = v.boot_us(s.now_us), s.pos_enu[i, 2] - v.home_enu[2]
     return mavlink.MAVLink_altitude_message(
-        s.now_us, amsl, amsl, -s.pos_ned[i, 2], s.pos_enu[i, 2] - v.home_enu[2], math.nan,
+        t_us, amsl, amsl, -s.pos_ned[i, 2], rel, math.nan,
         s.pos_enu[i, 2],
     )  # fmt: skip
 
@@ -187,7 +203,7 @@ def altitude(v: EmulatedPx4, s: Snapshot, i: int):
 def vfr_hud(v: EmulatedPx4, s: Snapshot, i: int):
     return mavlink.MAVLink_vfr_hud_message(
         s.air_speed[i], s.ground_speed[i], int(s.heading_deg[i]) % 360,
-        round(min(max(s.throttle[i], 0.0), 1.0) * 100), s.lla[i, 2], -s.vel_ned[i, 2],
+        round(min(max(s.throttle[i], 0.0), 1.0) * 100), s.lla[i, 2] + v.alt_lift, -s.vel_ned[i, 2],
     )  # fmt: skip
 
 
@@ -198,14 +214,14 @@ def highres_imu(v: EmulatedPx4, s: Snapshot, i: int):
     alt = s.lla[i, 2]
     pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
     return mavlink.MAVLink_highres_imu_message(
-        s.now_us, ax, ay, az, wx, wy, wz, mx, my, mz, pressure, 0.0, alt, 25.0, 0x1FFF, 0
+        v.boot_us(s.now_us), ax, ay, az, wx, wy, wz, mx, my, mz, pressure, 0.0, alt, 25.0, 0x1FFF, 0
     )
 
 
 def estimator_status(v: EmulatedPx4, s: Snapshot, i: int):
     flags = 0x3FF  # attitude, velocities, positions (rel/abs, horizontal/vertical), predictions
     return mavlink.MAVLink_estimator_status_message(
-        s.now_us, flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.3, 0.5
+        v.boot_us(s.now_us), flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.3, 0.5
     )
 
 
@@ -231,21 +247,23 @@ def position_target_local_ned(v: EmulatedPx4, s: Snapshot, i: int):
         if not math.isfinite(values[k]):
             mask |= bit
     return mavlink.MAVLink_position_target_local_ned_message(
-        _ms(s.now_us), 1, mask, *(float(x) for x in values)
+        _ms(v.boot_us(s.now_us)), 1, mask, *(float(x) for x in values)
     )
 
 
 def system_time(v: EmulatedPx4, s: Snapshot, i: int):
-    return mavlink.MAVLink_system_time_message(v.clock.unix_usec(s.now_us), _ms(s.now_us))
+    return mavlink.MAVLink_system_time_message(
+        v.clock.unix_usec(s.now_us), _ms(v.boot_us(s.now_us))
+    )
 
 
 def timesync(v: EmulatedPx4, s: Snapshot, i: int):
-    return mavlink.MAVLink_timesync_message(0, s.now_us * 1000)
+    return mavlink.MAVLink_timesync_message(0, v.boot_us(s.now_us) * 1000)
 
 
 def ping(v: EmulatedPx4, s: Snapshot, i: int):
     v.ping_seq = (v.ping_seq + 1) & 0xFFFFFFFF
-    return mavlink.MAVLink_ping_message(s.now_us, v.ping_seq, 0, 0)
+    return mavlink.MAVLink_ping_message(v.boot_us(s.now_us), v.ping_seq, 0, 0)
 
 
 def autopilot_version(v: EmulatedPx4, s: Snapshot, i: int):

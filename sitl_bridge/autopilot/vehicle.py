@@ -10,6 +10,7 @@ arrival order), :meth:`update` (setpoint and arming into the plant), the physics
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable
@@ -60,10 +61,43 @@ class VehicleSetup:
     """Message ids accepted unsigned on a signed link."""
     role: str = ""
     """Fleet role (``leader`` / ``follower``), for the ground-truth file."""
+    quirks: Quirks = field(default_factory=lambda: Quirks())
+    """How this autopilot differs from an idle, freshly booted one ([sitl] quirk keys)."""
 
     @property
     def sysid(self) -> int:
         return self.index + 1
+
+
+@dataclass(frozen=True)
+class Quirks:
+    """A real fleet's autopilots: booted at different moments, homes at other altitudes, and
+    slow under load (px4-facts.md). The defaults are an idle PX4 booted with the bridge."""
+
+    boot_offset_s: float = 0.0
+    """This autopilot's boot clock reads this much more than the bridge's (whole ms)."""
+    home_alt_offset_m: float = 0.0
+    """Home, EKF origin and every altitude this autopilot reports sit this much above the
+    fleet origin's datum (PX4 SIH's default home is 489.4 m)."""
+    commander_delay_s: float = 0.0
+    """Mode changes and arming/disarming are decided this long (simulated) after the request:
+    DO_SET_MODE is acked ACCEPTED at once, its verdict and the arming ack come with the change."""
+    missed_param_echoes: int = 0
+    """The first this many PARAM_SET / PARAM_REQUEST_READ answers are not sent (set applies)."""
+    refused_lands: int = 0
+    """The first this many LAND requests are refused (TEMPORARILY_REJECTED)."""
+
+
+SLOW_COMMANDS = frozenset(
+    {
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_CMD_NAV_LAND,
+        mavlink.MAV_CMD_NAV_TAKEOFF,
+        mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    }
+)
+"""What a busy commander decides late (``Quirks.commander_delay_s``)."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +121,14 @@ class EmulatedPx4:
         self.slot = setup.slot
         self.sysid = setup.sysid
         self.clock = clock
-        self.geodetic = setup.geodetic
+        lift = setup.quirks.home_alt_offset_m
+        self.alt_lift = lift
+        """Metres added to every altitude this autopilot reports (its own datum)."""
+        self.geodetic = (
+            dataclasses.replace(setup.geodetic, alt_m=setup.geodetic.alt_m + lift)
+            if lift
+            else setup.geodetic
+        )
         self.local = frames.LocalFrame(setup.local_origin_enu)
         self.origin_lla = tuple(frames.enu_to_geodetic(self.geodetic, setup.local_origin_enu))
         start = np.array(plant.position[self.slot])
@@ -105,6 +146,10 @@ class EmulatedPx4:
         self.last_snapshot: telemetry.Snapshot | None = None
         self.signing_key = setup.signing_key
         self._deferred_acks: list[tuple[Link, Command, int]] = []
+        quirks = setup.quirks
+        self.boot_offset_ms = round(quirks.boot_offset_s * 1000.0)
+        self._slow: list[tuple[float, Command, Link]] = []
+        self.lands_to_refuse = quirks.refused_lands
         self._text_seen: dict[str, float] = {}
         self._text_id = 0
         self.takeoff_request: float | None = None
@@ -115,7 +160,9 @@ class EmulatedPx4:
 
         overrides = {"MAV_SYS_ID": float(self.sysid), **setup.param_overrides}
         self.params = ParamStore(param_specs(plant.params), overrides, self._param_changed)
-        self.params_service = ParamService(self.params, self.counters, self.statustext)
+        self.params_service = ParamService(
+            self.params, self.counters, self.statustext, quirks.missed_param_echoes
+        )
         self.offboard = offboard.OffboardSignal()
         self.navigator = Navigator(self.params)
         self.commander = Commander(
@@ -134,6 +181,18 @@ class EmulatedPx4:
         self.links.append(link)
         self.schedules[id(link)] = StreamSchedule(rates_hz, telemetry.STREAMABLE, phase_us)
         signing.apply_key(link.mav, self.signing_key, self.setup.unsigned_allowed)
+
+    def boot_us(self, now_us: int) -> int:
+        """The autopilot's boot time (µs) at bridge time ``now_us``."""
+        return now_us + 1000 * self.boot_offset_ms
+
+    def refuse_land(self) -> bool:
+        """True while ``Quirks.refused_lands`` LAND requests remain to be refused."""
+        if self.lands_to_refuse <= 0:
+            return False
+        self.lands_to_refuse -= 1
+        self.counters.inc("land_refused")
+        return True
 
     def counter_values(self) -> dict[str, int]:
         """Every counter of this vehicle, including messages sent on its links."""
@@ -160,6 +219,11 @@ class EmulatedPx4:
         for link, cmd, result in self._deferred_acks:
             ack(link, cmd, result)
         self._deferred_acks.clear()
+        if self._slow:
+            due = [item for item in self._slow if item[0] <= self.now]
+            self._slow = [item for item in self._slow if item[0] > self.now]
+            for _, cmd, link in due:
+                self._decide(cmd, link, immediate_ack=False)
         while self.inbox:
             msg, link, addr = self.inbox.popleft()
             try:
@@ -305,6 +369,16 @@ class EmulatedPx4:
         self.offboard.refresh(result, self.now)
 
     def handle_command(self, cmd: Command, link: Link) -> None:
+        delay = self.setup.quirks.commander_delay_s
+        if delay > 0.0 and cmd.command in SLOW_COMMANDS:
+            self.counters.inc("command_delayed")
+            if cmd.command == mavlink.MAV_CMD_DO_SET_MODE:
+                ack(link, cmd, mavlink.MAV_RESULT_ACCEPTED)  # the receiver's ack, at once
+            self._slow.append((self.now + delay, cmd, link))
+            return
+        self._decide(cmd, link, immediate_ack=True)
+
+    def _decide(self, cmd: Command, link: Link, immediate_ack: bool) -> None:
         handler = COMMANDS.get(cmd.command)
         if handler is None:
             self.counters.inc("command_unsupported")
@@ -320,7 +394,7 @@ class EmulatedPx4:
                 else mavlink.MAV_SEVERITY_CRITICAL
             )
             self.statustext(severity, outcome.text)
-        if cmd.command == mavlink.MAV_CMD_DO_SET_MODE:
+        if cmd.command == mavlink.MAV_CMD_DO_SET_MODE and immediate_ack:
             # PX4: the receiver acks at once, the commander's verdict follows (next tick here).
             ack(link, cmd, mavlink.MAV_RESULT_ACCEPTED)
             self._deferred_acks.append((link, cmd, outcome.result))
@@ -331,7 +405,7 @@ class EmulatedPx4:
         self.counters.inc("rx_heartbeats")
 
     def timesync_reply(self, msg):
-        return timesync_reply(msg, self.now_us)
+        return timesync_reply(msg, self.boot_us(self.now_us))
 
     def handle_setup_signing(self, msg, signed: bool) -> None:
         refusal = signing.setup_signing_refusal(self.signing_key, signed, self.commander.armed)

@@ -21,7 +21,7 @@ from sitl_bridge.autopilot.link import Link
 from sitl_bridge.autopilot.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ
 from sitl_bridge.autopilot.telemetry import Snapshot
 from sitl_bridge.autopilot.timesync import TimeBase
-from sitl_bridge.autopilot.vehicle import EmulatedPx4, VehicleSetup
+from sitl_bridge.autopilot.vehicle import EmulatedPx4, Quirks, VehicleSetup
 from sitl_bridge.bridge.endpoints import VehicleEndpoints
 from sitl_bridge.bridge.truth import TruthWriter
 from sitl_bridge.config import ClockMode, LocalOrigin, PlantKind, SimulationConfig
@@ -89,6 +89,13 @@ class Bridge:
                 signing_key=sim.sitl.signing_key,
                 unsigned_allowed=allowed,
                 role=entry.role.value,
+                quirks=Quirks(
+                    boot_offset_s=sim.sitl.boot_offsets_s.get(entry.id, 0.0),
+                    home_alt_offset_m=sim.sitl.home_alt_offsets_m.get(entry.id, 0.0),
+                    commander_delay_s=sim.sitl.commander_delay_s,
+                    missed_param_echoes=sim.sitl.missed_param_echoes,
+                    refused_lands=sim.sitl.refused_lands,
+                ),
             )
             self.vehicles.append(EmulatedPx4(setup, self.plant, time_base))
         self._errors_logged: set[str] = set()

@@ -82,14 +82,15 @@ class LockstepGate:
         if c.addr != addr or c.state is Attachment.NONE:
             return True
         is_answer = (
-            msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.time_boot_ms >= self.tick_ms
+            msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+            and msg.time_boot_ms - v.boot_offset_ms >= self.tick_ms
         )
         if c.state is Attachment.DETACHED:
             # Back: it answered a tick emitted after it was dropped. The simulation ran on
             # meanwhile, so that tick may be past; it gates the clock again from the next one.
             if (
                 msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-                and msg.time_boot_ms > c.detached_at_ms
+                and msg.time_boot_ms - v.boot_offset_ms > c.detached_at_ms
             ):
                 log.info("vehicle %s: lockstep companion re-attached", v.setup.vehicle_id)
                 c.state, c.link = Attachment.ATTACHED, link
