@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import math
 import signal
@@ -32,13 +31,20 @@ from companion.config import (
 )
 from companion.control.formation_containment import FormationContainmentController
 from companion.control.safety import SafetyFilter, parse_safety_section
-from companion.flight import FlightDirector, FlightError, FlightPhase, TakeoverRefused
+from companion.flight import (
+    FlightDirector,
+    FlightError,
+    FlightPhase,
+    FrameMismatch,
+    TakeoverRefused,
+)
 from companion.frames import LocalFrame
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Autopilot
 from companion.link.url import LinkError, parse_link_url
 from companion.loop import ControlLoop
 from companion.mesh import DegradationPolicy, MeshNode
+from companion.mesh.report import summary_line, write_mesh_stats
 from companion.mesh.settings import MeshSettings, parse_mesh_section
 from companion.recorder import FlightRecorder, parse_recorder_section
 from companion.settings import (
@@ -57,6 +63,8 @@ EXIT_USAGE = 2
 EXIT_LINK = 3
 EXIT_REFUSED = 4
 """Refused to take over an armed vehicle; systemd must not restart (RestartPreventExitStatus)."""
+EXIT_FRAME = 5
+"""The autopilot's home disagrees with the fleet file: fix the file, do not restart."""
 EXIT_INTERRUPTED = 130
 
 
@@ -111,7 +119,12 @@ class Companion:
             ap.pacer = Pacer(lockstep=options.lockstep)
             ap.backoff, ap.param_backoff = handshake_backoff(self.settings)
             director = FlightDirector(
-                ap, self.settings, clock, mission.duration_s, config.controller.rate_hz
+                ap,
+                self.settings,
+                clock,
+                mission.duration_s,
+                config.controller.rate_hz,
+                expected_home=_expected_home(self.settings, vehicle),
             )
             mesh = None
             if len(config.vehicles) > 1:
@@ -212,6 +225,9 @@ class Companion:
         except* TakeoverRefused as group:
             log.error("%s", group.exceptions[0])
             result = EXIT_REFUSED
+        except* FrameMismatch as group:
+            log.error("%s", group.exceptions[0])
+            result = EXIT_FRAME
         except* FlightError as group:
             log.error("%s", group.exceptions[0])
             result = EXIT_FLIGHT
@@ -234,14 +250,7 @@ class Companion:
         """At exit, one line of what the mesh received and dropped (docs/mesh.md): in the log
         (a warning when anything was dropped: forged, replayed, foreign or broken datagrams)
         and as a ``mesh_summary`` event of the flight recorder."""
-        s = self.mesh.stats()
-        drops = {r.value: c for r, c in s.dropped.items() if c}
-        line = (
-            f"sent {s.sent}, received {s.datagrams} datagrams, accepted {s.accepted}, "
-            f"dropped {sum(drops.values())}"
-        )
-        if drops:
-            line += " (" + ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) + ")"
+        line, drops = summary_line(self.mesh)
         log.log(logging.WARNING if drops else logging.INFO, "mesh at exit: %s", line)
         recorder = self.loop.recorder if self.loop is not None else None
         if recorder is not None:
@@ -316,6 +325,10 @@ class Companion:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
             errors += [f"mesh: {vid} lost" for vid in lost]
+            errors += [
+                f"mesh: {vid}'s clock outside the freshness window"
+                for vid in sorted(self.mesh.clock_warnings)
+            ]
         if loop.stats.non_finite_commands:
             errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
         out["errors"] = errors
@@ -355,54 +368,6 @@ def _latency_samples(config: FleetConfig, mesh: MeshSettings) -> int:
     return int(min(2_000_000, max(8192, per_s * (config.mission.duration_s + 60.0))))
 
 
-def write_mesh_stats(mesh: MeshNode, recorder: FlightRecorder) -> Path | None:
-    """The mesh's counters at exit beside the step log, ``<log>.mesh.json`` (``fleet sitl``
-    reports them): sent, received and dropped per reason, one-way latency of accepted packets
-    (wall clock, ms) and per peer the packets accepted against the sequence span seen."""
-    if recorder.path is None:
-        return None
-    s = mesh.stats()
-    lat = s.latency
-
-    def num(x: float) -> float | None:
-        return float(x) if math.isfinite(x) else None
-
-    doc = {
-        "vehicle": mesh.vehicle_id,
-        "sent": s.sent,
-        "send_errors": s.send_errors,
-        "send_dropped": s.send_dropped,
-        "datagrams": s.datagrams,
-        "accepted": s.accepted,
-        "recv_errors": s.recv_errors,
-        "dropped": {r.value: c for r, c in s.dropped.items() if c},
-        "latency_ms": {
-            "count": lat.count,
-            "min": num(lat.min_ms),
-            "p50": num(lat.p50_ms),
-            "p99": num(lat.p99_ms),
-            "max": num(lat.max_ms),
-        },
-        "peers": [
-            {
-                "vehicle": p.vehicle,
-                "received": p.received,
-                "expected": p.expected,
-                "loss_ratio": p.loss_ratio,
-                "restarts": p.restarts,
-            }
-            for p in s.peers
-        ],
-    }
-    path = recorder.path.with_name(recorder.path.name.removesuffix(".csv") + ".mesh.json")
-    try:
-        path.write_text(json.dumps(doc, indent=1) + "\n")
-    except OSError as exc:  # statistics must never change the exit status
-        log.warning("mesh statistics not written to %s: %s", path, exc)
-        return None
-    return path
-
-
 def _safety_filter(config: FleetConfig) -> SafetyFilter | None:
     settings = parse_safety_section(config)
     if not settings.enabled or len(config.vehicles) < 2:
@@ -415,7 +380,14 @@ def _known_local_frame(settings: LinkSettings, vehicle) -> LocalFrame | None:
         return LocalFrame()
     if settings.local_frame is LocalFrameRule.INITIAL:
         return LocalFrame(tuple(vehicle.initial[:3]))
-    return None  # learnt from GPS_GLOBAL_ORIGIN
+    return None  # learnt from GPS_GLOBAL_ORIGIN and HOME_POSITION
+
+
+def _expected_home(settings: LinkSettings, vehicle) -> tuple[float, float, float] | None:
+    """Where the vehicle's home must be (GNSS frames only: the others take it as given)."""
+    if settings.local_frame is not LocalFrameRule.GPS_ORIGIN:
+        return None
+    return (float(vehicle.initial[0]), float(vehicle.initial[1]), 0.0)
 
 
 async def _heartbeats(ap: Px4Autopilot) -> None:

@@ -15,6 +15,7 @@ from enum import StrEnum
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion import frames
 from companion.clock import MissionClock, Pacer
 from companion.link.handshake import same_value
 from companion.link.px4 import Px4Autopilot, Px4Mode
@@ -48,6 +49,10 @@ class FlightError(RuntimeError):
     """The sequence cannot go on (one line, for the operator)."""
 
 
+class FrameMismatch(FlightError):
+    """The autopilot's home disagrees with the fleet file beyond the tolerance."""
+
+
 class TakeoverRefused(FlightError):
     """The autopilot is already armed: a (re)started companion must not restart a mission."""
 
@@ -63,7 +68,11 @@ class FlightDirector:
         duration_s: float,
         control_rate_hz: float,
         pacer: Pacer | None = None,
+        expected_home: tuple[float, float, float] | None = None,
     ) -> None:
+        """``expected_home``: the vehicle's world ENU start on the ground (its ``initial``),
+        checked against the autopilot's HOME_POSITION; None skips the check."""
+        self.expected_home = expected_home
         self.ap = autopilot
         self.pacer = pacer or autopilot.pacer
         autopilot.pacer = self.pacer
@@ -156,12 +165,32 @@ class FlightDirector:
                     f"{self.settings.health_timeout_s:g} s"
                 )
             if self.ap.local_frame is None:
-                await self.ap.command(
-                    mavlink.MAV_CMD_REQUEST_MESSAGE,
-                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-                    retries=1,
+                missing = (
+                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+                    if self.ap.telemetry.gps_origin is None
+                    else mavlink.MAVLINK_MSG_ID_HOME_POSITION
                 )
+                await self.ap.command(mavlink.MAV_CMD_REQUEST_MESSAGE, missing, retries=1)
             await self.pacer.pause()
+        self._check_home()
+
+    def _check_home(self) -> None:
+        """Refuse to fly when the autopilot's home is not where the fleet file puts the vehicle
+        (beyond ``[link] frame_*_tolerance_m``): a wrong origin or a swapped vehicle."""
+        home = self.ap.telemetry.home
+        if self.expected_home is None or home is None:
+            return
+        lla = (home.latitude * 1e-7, home.longitude * 1e-7, home.altitude * 1e-3)
+        horizontal, vertical = frames.home_mismatch(self.ap.fleet_origin, lla, self.expected_home)
+        s = self.settings
+        if horizontal > s.frame_horizontal_tolerance_m or vertical > s.frame_vertical_tolerance_m:
+            raise FrameMismatch(
+                f"autopilot home is {horizontal:.2f} m across and {vertical:.2f} m up/down from "
+                f"where the fleet file puts this vehicle (tolerance "
+                f"{s.frame_horizontal_tolerance_m:g} m / {s.frame_vertical_tolerance_m:g} m, "
+                "[link] frame_*_tolerance_m): check [fleet.origin] and the vehicle's initial"
+            )
+        log.info("autopilot home within %.2f m across, %.2f m up/down", horizontal, vertical)
 
     async def _write_param(self, name: str, value: float | int) -> None:
         """Write, and if no echo matched within the deadline, read back before giving up: a

@@ -204,3 +204,23 @@ def geodetic_to_enu(origin: GeodeticOrigin, lla):
     east = np.radians(g[..., 1] - origin.lon_deg) * prime * math.cos(math.radians(origin.lat_deg))
     up = g[..., 2] - origin.alt_m
     return np.stack([east, north, up], axis=-1)
+
+
+def autopilot_local_frame(fleet: GeodeticOrigin, ekf_origin_lla, home_local_ned) -> LocalFrame:
+    """An autopilot's local frame in the fleet's world frame, built from what it reports.
+
+    Horizontal: where its EKF origin (GPS_GLOBAL_ORIGIN) sits against the fleet origin.
+    Vertical: world z is height above the vehicle's own home (HOME_POSITION's local z), never
+    a datum difference: PX4 SIH's home at 489.4 m against a file's 488 m must not read 1.4 m
+    on the ground.
+    """
+    east, north, _ = geodetic_to_enu(fleet, ekf_origin_lla)
+    return LocalFrame((float(east), float(north), float(home_local_ned[2])))
+
+
+def home_mismatch(fleet: GeodeticOrigin, home_lla, expected_enu) -> tuple[float, float]:
+    """(horizontal, vertical) metres between an autopilot's home and where the fleet file
+    puts the vehicle (``expected_enu``: its ``initial`` x, y on the ground, z = 0)."""
+    home = geodetic_to_enu(fleet, home_lla)
+    dx, dy = float(home[0] - expected_enu[0]), float(home[1] - expected_enu[1])
+    return math.hypot(dx, dy), abs(float(home[2] - expected_enu[2]))

@@ -9,8 +9,11 @@ is re-sent with a growing wait until the autopilot confirms it or ``deadline_s``
 from __future__ import annotations
 
 import asyncio
+import struct
 import time
 from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
 
 
 @dataclass(frozen=True)
@@ -65,3 +68,17 @@ def same_value(echoed: float | int, wanted: float | int) -> bool:
     if isinstance(wanted, int):
         return echoed == wanted
     return abs(float(echoed) - wanted) <= 1e-6 * max(1.0, abs(wanted))
+
+
+def decode_param(msg) -> float | int:
+    """PARAM_VALUE's value: INT32 (and smaller) types travel byte-wise in the float."""
+    if msg.param_type in (
+        mavlink.MAV_PARAM_TYPE_INT32,
+        mavlink.MAV_PARAM_TYPE_UINT32,
+        mavlink.MAV_PARAM_TYPE_INT16,
+        mavlink.MAV_PARAM_TYPE_UINT16,
+        mavlink.MAV_PARAM_TYPE_INT8,
+        mavlink.MAV_PARAM_TYPE_UINT8,
+    ):
+        return struct.unpack("<i", struct.pack("<f", msg.param_value))[0]
+    return float(msg.param_value)

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import frames
 from companion.clock import Pacer
 from companion.link.connection import MavlinkConnection
-from companion.link.handshake import PARAM_BACKOFF, Backoff, param_exchange
+from companion.link.handshake import PARAM_BACKOFF, Backoff, decode_param, param_exchange
 from companion.link.url import LinkError
 
 
@@ -196,12 +196,10 @@ class Px4Autopilot:
             t.sys_status = msg
         elif kind == "HOME_POSITION":
             t.home = msg
+            self._learn_local_frame()
         elif kind == "GPS_GLOBAL_ORIGIN":
             t.gps_origin = msg
-            if self._learn_frame:
-                lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-                enu = frames.geodetic_to_enu(self.fleet_origin, lla)
-                self.local_frame = frames.LocalFrame(tuple(float(x) for x in enu))
+            self._learn_local_frame()
         elif kind == "COMMAND_ACK":
             queue = self._acks.get(msg.command)
             if queue is not None:
@@ -214,6 +212,18 @@ class Px4Autopilot:
         elif kind == "STATUSTEXT":
             text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else ""
             self.status_texts = [*self.status_texts[-49:], text]
+
+    def _learn_local_frame(self) -> None:
+        """Once both GPS_GLOBAL_ORIGIN and HOME_POSITION are in: the local frame in the fleet's
+        world, heights above this vehicle's home (frames.autopilot_local_frame)."""
+        t = self.telemetry
+        if not self._learn_frame or self.local_frame is not None or t.home is None:
+            return
+        o = t.gps_origin
+        if o is None:
+            return
+        lla = (o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3)
+        self.local_frame = frames.autopilot_local_frame(self.fleet_origin, lla, (0, 0, t.home.z))
 
     def _update_state(self, lp) -> None:
         values = (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz)
@@ -425,7 +435,7 @@ class Px4Autopilot:
     async def _param_exchange(self, name, request, wanted, backoff: Backoff):
         queue = self._params.setdefault(name, asyncio.Queue())
         try:
-            return await param_exchange(queue, request, wanted, backoff, _decode_param)
+            return await param_exchange(queue, request, wanted, backoff, decode_param)
         finally:
             self._params.pop(name, None)
 
@@ -435,16 +445,3 @@ async def _next(queue: asyncio.Queue, timeout: float):
     wait_for can swallow a cancellation that arrives together with the item."""
     async with asyncio.timeout(timeout):
         return await queue.get()
-
-
-def _decode_param(msg) -> float | int:
-    if msg.param_type in (
-        mavlink.MAV_PARAM_TYPE_INT32,
-        mavlink.MAV_PARAM_TYPE_UINT32,
-        mavlink.MAV_PARAM_TYPE_INT16,
-        mavlink.MAV_PARAM_TYPE_UINT16,
-        mavlink.MAV_PARAM_TYPE_INT8,
-        mavlink.MAV_PARAM_TYPE_UINT8,
-    ):
-        return struct.unpack("<i", struct.pack("<f", msg.param_value))[0]
-    return float(msg.param_value)

@@ -29,6 +29,7 @@ import numpy as np
 
 from companion.config import FleetConfig
 from companion.control.formation_containment import FleetState
+from companion.mesh.clockoffset import OffsetEstimator, outside_window
 from companion.mesh.delay import DelayStage
 from companion.mesh.packet import (
     PACKET_SIZE,
@@ -50,6 +51,7 @@ _READ_BATCH = 256  # datagrams drained per readiness callback (asyncio's transpo
 _RCVBUF_BYTES = 1 << 20
 _LATENCY_SAMPLES = 8192
 _EVENT_QUEUE = 1024
+_OFFSET_MIN_SAMPLES = 20  # a few early, slow packets must not raise a false clock warning
 
 
 class NeighbourStatus(StrEnum):
@@ -149,6 +151,10 @@ class PeerStats:
     """Times its sequence went back (a restarted companion) and the window was reset."""
     age_s: float
     """Age of its latest state, s."""
+    clock_offset_s: float = math.nan
+    """Our clock minus its clock plus the link's delay floor (:mod:`.clockoffset`), s."""
+    clock_outside_window: bool = False
+    """That offset alone puts its packets outside the freshness window (warned once)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +186,8 @@ class MeshStats:
 class _Peer:
     __slots__ = (
         "address",
+        "clock",
+        "clock_warned",
         "first_seq",
         "id",
         "index",
@@ -205,6 +213,8 @@ class _Peer:
         self.received = 0
         self.first_seq = 0
         self.restarts = 0
+        self.clock = OffsetEstimator()
+        self.clock_warned = False
 
 
 _CLOSED = object()
@@ -434,6 +444,7 @@ class MeshNode:
         if why is DropReason.REPLAY:
             self._drop(why)
             return
+        self._clock_sample(peer, pkt)
         now = self._clock()
         if now is not None:
             if pkt.mission_time < now - self.settings.stale_after_s:
@@ -475,6 +486,38 @@ class MeshNode:
             self._emit(kind, peer, now, self._age(peer, now, time.monotonic()))
         if self._waiters:
             self._wake()
+
+    def _clock_sample(self, peer: _Peer, pkt: MeshPacket) -> None:
+        """Feed the sender's clock offset estimate; one warning line when it leaves the
+        freshness window (its packets would all be dropped) and again if it comes back."""
+        peer.clock.add(time.time_ns(), pkt.wall_ns)
+        if peer.clock.samples < _OFFSET_MIN_SAMPLES:
+            return
+        s = self.settings
+        offset = peer.clock.offset_s
+        bad = outside_window(offset, s.stale_after_s, s.future_tolerance_s)
+        if bad and not peer.clock_warned:
+            log.warning(
+                "mesh: %s's clock is %+.3f s from %s's, outside the freshness window "
+                "(+%g / -%g s): its packets are dropped; check NTP/chrony/PTP on both",
+                peer.id,
+                -offset,
+                self.vehicle_id,
+                s.stale_after_s,
+                s.future_tolerance_s,
+            )
+        elif peer.clock_warned and not bad:
+            log.warning("mesh: %s's clock is back within the freshness window", peer.id)
+        peer.clock_warned = bad
+
+    def clock_offsets(self) -> dict[str, float]:
+        """Each heard neighbour's clock offset estimate, s (:mod:`.clockoffset`)."""
+        return {p.id: p.clock.offset_s for p in self._others if p.clock.samples}
+
+    @property
+    def clock_warnings(self) -> frozenset[str]:
+        """Neighbours whose clock offset alone puts their packets outside the window."""
+        return frozenset(p.id for p in self._others if p.clock_warned)
 
     # -- ages, loss, events ------------------------------------------------------------------
 
@@ -679,6 +722,8 @@ class MeshNode:
                     1.0 - p.received / expected if expected else 0.0,
                     p.restarts,
                     self._age(p, now, mono) if p.last is not None else math.inf,
+                    p.clock.offset_s,
+                    p.clock_warned,
                 )
             )
         return MeshStats(
@@ -702,6 +747,8 @@ class MeshNode:
             "datagrams": self._datagrams,
             "accepted": self._accepted,
             "dropped": {r.value: c for r, c in self._dropped.items() if c},
+            "clock_offset_ms": {k: round(1e3 * v, 3) for k, v in self.clock_offsets().items()},
+            "clock_warning": sorted(self.clock_warnings),
         }
 
     def latency_samples(self) -> np.ndarray:
