@@ -32,6 +32,7 @@ from companion.config import (
 from companion.control.formation_containment import FormationContainmentController
 from companion.control.safety import SafetyFilter, parse_safety_section
 from companion.flight import (
+    FleetStart,
     FlightDirector,
     FlightError,
     FlightPhase,
@@ -126,17 +127,19 @@ class Companion:
                 config.controller.rate_hz,
                 expected_home=_expected_home(self.settings, vehicle),
             )
+            director.fleet = FleetStart(vehicle.index, tuple(config.ids))
             mesh = None
             if len(config.vehicles) > 1:
                 mesh = await stack.enter_async_context(
                     MeshNode(
                         config,
                         vehicle.id,
-                        clock=director.mission_time,
+                        clock=director.mesh_time,
                         settings=self.mesh_settings,
                         latency_samples=_latency_samples(config, self.mesh_settings),
                     )
                 )
+                director.fleet = FleetStart(vehicle.index, tuple(config.ids), mesh.stage_times)
             policy = None
             if mesh is not None and vehicle.role is Role.FOLLOWER:
                 policy = DegradationPolicy.for_vehicle(config, vehicle.id, self.mesh_settings)

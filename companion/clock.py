@@ -58,6 +58,46 @@ class MissionClock:
         return None
 
 
+class FleetClock:
+    """Fleet time: Unix seconds every companion of a fleet reads alike, never an autopilot's
+    boot clock (each PX4 boots at its own moment, seconds apart).
+
+    Real time: the companion's own wall clock, which NTP/chrony/PTP or GPS keeps within
+    milliseconds of its neighbours'. Lockstep: the autopilot's ``SYSTEM_TIME`` (GPS-style Unix
+    time) mapped onto the tick's boot stamp, in whole microseconds, so every vehicle reads the
+    same simulated instant exactly whatever its boot offset.
+    """
+
+    def __init__(self, lockstep: bool) -> None:
+        self.lockstep = lockstep
+        self.unix_at_boot_us: int | None = None
+        """Lockstep: Unix µs of this autopilot's boot-time zero (from SYSTEM_TIME)."""
+
+    def learn(self, system_time) -> None:
+        """Take the boot-to-Unix mapping from a SYSTEM_TIME (lockstep; first valid one)."""
+        if self.unix_at_boot_us is not None or system_time is None:
+            return
+        unix_us = int(system_time.time_unix_usec)
+        if unix_us > 0:
+            self.unix_at_boot_us = unix_us - 1000 * int(system_time.time_boot_ms)
+
+    @property
+    def ready(self) -> bool:
+        return not self.lockstep or self.unix_at_boot_us is not None
+
+    def now_us(self, time_boot_ms: int) -> int:
+        """Fleet time (µs) of the tick stamped ``time_boot_ms`` (lockstep) or of now."""
+        if not self.lockstep:
+            return time.time_ns() // 1000
+        if self.unix_at_boot_us is None:
+            raise RuntimeError("fleet time unknown: no SYSTEM_TIME from the autopilot yet")
+        return 1000 * int(time_boot_ms) + self.unix_at_boot_us
+
+    def boot_s(self, fleet_us: int) -> float:
+        """Lockstep: this autopilot's boot time (s) of fleet instant ``fleet_us``."""
+        return (fleet_us - (self.unix_at_boot_us or 0)) // 1000 / 1000.0
+
+
 class Pacer:
     """How the flight sequence waits between its checks, and how its timeouts count.
 

@@ -11,16 +11,20 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from enum import StrEnum
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import frames
-from companion.clock import MissionClock, Pacer
+from companion.clock import FleetClock, MissionClock, Pacer
 from companion.link.handshake import same_value
 from companion.link.px4 import Px4Autopilot, Px4Mode
 from companion.link.url import LinkError
+from companion.mesh.packet import HealthFlags
 from companion.settings import COM_OBL_RC_ACT, AutopilotAction, LinkSettings, StartRule
+from companion.start import agreed_us, missing, to_wire
 
 log = logging.getLogger("companion.flight")
 
@@ -30,6 +34,22 @@ PX4_MODE_OF = {
     AutopilotAction.RETURN: Px4Mode.RTL,
     AutopilotAction.POSITION: Px4Mode.POSCTL,
 }
+
+
+@dataclass(frozen=True)
+class FleetStart:
+    """Who takes part in ``start = "fleet"`` and where their announcements are read."""
+
+    index: int = 0
+    """This vehicle's index in the fleet file."""
+    ids: tuple[str, ...] = ("",)
+    """Every vehicle's id, fleet order."""
+    stages: Callable[[], list[tuple[int | None, int | None]]] = lambda: [(None, None)]
+    """Per vehicle (READY, PRIMED) fleet µs heard (MeshNode.stage_times)."""
+
+    @property
+    def others(self) -> list[str]:
+        return [vid for k, vid in enumerate(self.ids) if k != self.index]
 
 
 class FlightPhase(StrEnum):
@@ -69,10 +89,16 @@ class FlightDirector:
         control_rate_hz: float,
         pacer: Pacer | None = None,
         expected_home: tuple[float, float, float] | None = None,
+        fleet: FleetStart | None = None,
     ) -> None:
         """``expected_home``: the vehicle's world ENU start on the ground (its ``initial``),
-        checked against the autopilot's HOME_POSITION; None skips the check."""
+        checked against the autopilot's HOME_POSITION; None skips the check. ``fleet``: who
+        else must be ready under ``start = "fleet"`` (None: this vehicle alone)."""
         self.expected_home = expected_home
+        self.fleet = fleet or FleetStart()
+        self.fleet_clock = FleetClock(clock.lockstep)
+        self.ready_us: int | None = None
+        self.primed_us: int | None = None
         self.ap = autopilot
         self.pacer = pacer or autopilot.pacer
         autopilot.pacer = self.pacer
@@ -97,6 +123,22 @@ class FlightDirector:
     def mission_time(self) -> float | None:
         s = self.ap.state
         return None if s is None else self.clock.mission_time(s.time_boot_ms, s.received_monotonic)
+
+    def mesh_time(self) -> float | None:
+        """The mesh's clock: mission time, but None while start announcements go out (their
+        stamps are fleet times, and peers are not expected to send states yet)."""
+        return None if self.stage() is not None else self.mission_time()
+
+    def stage(self) -> tuple[HealthFlags, float] | None:
+        """``start = "fleet"``, before mission time 0: the announcement to broadcast."""
+        if self.settings.start is not StartRule.FLEET or self.ready_us is None:
+            return None
+        if self.primed_us is None:
+            return HealthFlags.READY, to_wire(self.ready_us)
+        t = self.mission_time()
+        if t is not None and t >= 0.0:
+            return None
+        return HealthFlags.PRIMED, to_wire(self.primed_us)
 
     # -- operator requests (MQTT, signals) ------------------------------------------------
 
@@ -220,6 +262,9 @@ class FlightDirector:
     async def _wait_for_start(self) -> None:
         rule = self.settings.start
         lead = self.settings.arm_lead_s
+        if rule is StartRule.FLEET:
+            await self._fleet_start()
+            return
         if rule is StartRule.AUTOPILOT_CLOCK:
             self.clock.start_at_autopilot_s = self.settings.start_at_s
         elif rule is StartRule.IMMEDIATE and self.pacer.lockstep:
@@ -232,7 +277,76 @@ class FlightDirector:
                 self.clock.start_at_monotonic = time.monotonic() + lead
         await self._until(lambda: (self.mission_time() or -1e9) >= -lead)
 
+    async def _fleet_start(self) -> None:
+        """OFFBOARD, READY; arm once the whole fleet is ready; PRIMED; mission time 0 at the
+        latest arming plus ``start_lead_s`` (companion/start.py)."""
+        s = self.settings
+        if not await self.ap.set_mode(Px4Mode.OFFBOARD):
+            raise FlightError(f"autopilot refused OFFBOARD (mode {self.ap.telemetry.mode.name})")
+        self.ready_us = await self._fleet_now_us()
+        log.info("ready: waiting for %s", ", ".join(self.fleet.others) or "nobody")
+        arm_at = await self._agreed(0, s.arm_settle_s, "READY")
+        await self._until(lambda: self._now_us() >= arm_at or self._someone_primed())
+        self._enter(FlightPhase.ARMING)
+        if not await self.ap.arm():
+            texts = "; ".join(self.ap.status_texts[-2:])
+            raise FlightError(f"autopilot refused to arm{': ' + texts if texts else ''}")
+        self.primed_us = self._now_us()
+        start_us = await self._agreed(1, s.start_lead_s, "PRIMED")
+        if self.pacer.lockstep:
+            self.clock.start_at_autopilot_s = self.fleet_clock.boot_s(start_us)
+        else:
+            self.clock.start_at_unix = start_us / 1e6
+        log.info(
+            "fleet start agreed: mission time 0 at fleet time %.6f (%.2f s from now)",
+            start_us / 1e6,
+            (start_us - self._now_us()) / 1e6,
+        )
+
+    async def _fleet_now_us(self) -> int:
+        """Fleet time now, once it is known (lockstep: after the first SYSTEM_TIME)."""
+        deadline = self.pacer.deadline(self.settings.health_timeout_s)
+        while not self.fleet_clock.ready:
+            self.fleet_clock.learn(self.ap.telemetry.system_time)
+            if self.fleet_clock.ready:
+                break
+            if self.pacer.expired(deadline):
+                raise LinkError(f"{self.ap.link.url}: no SYSTEM_TIME from the autopilot")
+            await self.pacer.pause()
+        return self._now_us()
+
+    def _now_us(self) -> int:
+        state = self.ap.state
+        return self.fleet_clock.now_us(0 if state is None else state.time_boot_ms)
+
+    def _someone_primed(self) -> bool:
+        return any(primed is not None for _, primed in self.fleet.stages())
+
+    async def _agreed(self, column: int, lead_s: float, what: str) -> int:
+        """Wait until every vehicle's ``what`` time is known; the agreed instant (fleet µs)."""
+        deadline = self.pacer.deadline(self.settings.fleet_ready_timeout_s)
+        while True:
+            rows = self.fleet.stages()
+            own = self.ready_us if column == 0 else self.primed_us
+            times = [own if k == self.fleet.index else row[column] for k, row in enumerate(rows)]
+            if column == 0:  # PRIMED implies READY: a vehicle already armed was ready
+                times = [
+                    t if t is not None or row[1] is None else row[1]
+                    for t, row in zip(times, rows, strict=True)
+                ]
+            agreed = agreed_us(times, lead_s)
+            if agreed is not None:
+                return agreed
+            if self.pacer.expired(deadline):
+                raise FlightError(
+                    f"fleet not {what} within {self.settings.fleet_ready_timeout_s:g} s: "
+                    f"not heard from {', '.join(missing(times, self.fleet.ids))}"
+                )
+            await self.pacer.pause()
+
     async def _offboard_and_arm(self) -> None:
+        if self.ap.telemetry.armed and self.ap.telemetry.mode is Px4Mode.OFFBOARD:
+            return  # start = "fleet" armed before agreeing the start
         # The control loop has been streaming keep-alive setpoints since the first tick, so
         # PX4's offboard proof of life holds and OFFBOARD may be selected before arming.
         if not await self.ap.set_mode(Px4Mode.OFFBOARD):

@@ -155,7 +155,8 @@ class ControlLoop:
         t = self.director.mission_time()
         phase = self.director.phase
         self._gather(own)
-        if self.mesh is not None and t is not None and self.lockstep:
+        stage = self.director.stage()
+        if self.mesh is not None and t is not None and self.lockstep and stage is None:
             if not await self.mesh.wait_for(t - self.dt, timeout=0.05):
                 self.stats.lockstep_mesh_waits_timed_out += 1
             self._gather(own)
@@ -174,7 +175,13 @@ class ControlLoop:
         command = np.zeros(4) if output is None else output.command[0].copy()
         command[:3] = acceleration  # what was sent: neighbours' feed-forward and safety model
         self._state.acceleration[self.index] = command
-        if self.mesh is not None and t is not None:
+        if self.mesh is not None and stage is not None:  # start = "fleet", before t = 0
+            flags = self._flags(phase, decision) | stage[0]
+            state = VehicleState(
+                stage[1], own.position, own.velocity, own.yaw, own.yaw_rate, flags=flags
+            )
+            self.mesh.announce(state, own.time_boot_ms / 1000.0)
+        elif self.mesh is not None and t is not None:
             self.mesh.send(
                 VehicleState(
                     t,

@@ -23,6 +23,9 @@ class StartRule(StrEnum):
     """Wait for an operator ``start`` command (MQTT); it may carry a wall-clock ``at_unix``."""
     IMMEDIATE = "immediate"
     """Start as soon as the vehicle is ready (bench tests of one vehicle)."""
+    FLEET = "fleet"
+    """Agree the start over the mesh once every vehicle is ready and armed (companion/start.py):
+    mission time 0 is fleet time (Unix), never one autopilot's boot clock."""
 
 
 class LocalFrameRule(StrEnum):
@@ -74,6 +77,13 @@ class LinkSettings:
     arm_lead_s: float = 3.0
     """Switch to OFFBOARD and arm this long before mission time 0. Each step is confirmed from
     PX4's 1 Hz HEARTBEAT (up to a second each, plus the acks), so keep it above 2.5 s."""
+    arm_settle_s: float = 0.5
+    """``start = "fleet"``: arm this long after the last vehicle became ready (READY)."""
+    start_lead_s: float = 2.0
+    """``start = "fleet"``: mission time 0 comes this long after the last vehicle armed, so
+    every companion has heard the last PRIMED (a few mesh periods) before it."""
+    fleet_ready_timeout_s: float = 120.0
+    """``start = "fleet"``: give up (exit 1, naming the vehicles not heard) after this long."""
     land_at_end: bool = True
     """Hand the vehicle to PX4's LAND mode when the mission ends, then exit once disarmed."""
     stream_rate_hz: float | None = None
@@ -137,6 +147,11 @@ def parse_link_section(config: FleetConfig, read_key: bool = True) -> LinkSettin
         start=StartRule(r.string("start", d.start.value, choices=[s.value for s in StartRule])),
         start_at_s=r.number("start_at_s", d.start_at_s, non_negative=True),
         arm_lead_s=r.number("arm_lead_s", d.arm_lead_s, positive=True, maximum=30.0),
+        arm_settle_s=r.number("arm_settle_s", d.arm_settle_s, non_negative=True, maximum=60.0),
+        start_lead_s=r.number("start_lead_s", d.start_lead_s, positive=True, maximum=60.0),
+        fleet_ready_timeout_s=r.number(
+            "fleet_ready_timeout_s", d.fleet_ready_timeout_s, positive=True, maximum=3600.0
+        ),
         land_at_end=r.boolean("land_at_end", d.land_at_end),
         stream_rate_hz=r.number("stream_rate_hz", None, positive=True, maximum=500.0),
         signing_key=_signing_key(r, config) if read_key else _skip_key(r),

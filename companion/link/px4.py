@@ -98,6 +98,7 @@ class Telemetry:
     sys_status: object | None = None
     home: object | None = None
     gps_origin: object | None = None
+    system_time: object | None = None
 
     @property
     def mode(self) -> Px4Mode:
@@ -194,6 +195,8 @@ class Px4Autopilot:
             t.extended_state = msg
         elif kind == "SYS_STATUS":
             t.sys_status = msg
+        elif kind == "SYSTEM_TIME":
+            t.system_time = msg
         elif kind == "HOME_POSITION":
             t.home = msg
             self._learn_local_frame()

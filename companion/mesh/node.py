@@ -33,6 +33,7 @@ from companion.mesh.clockoffset import OffsetEstimator, outside_window
 from companion.mesh.delay import DelayStage
 from companion.mesh.packet import (
     PACKET_SIZE,
+    STAGE_FLAGS,
     DropReason,
     HealthFlags,
     MeshPacket,
@@ -41,6 +42,7 @@ from companion.mesh.packet import (
 )
 from companion.mesh.replay import ReplayWindow
 from companion.mesh.settings import MeshSettings, parse_mesh_section
+from companion.start import from_wire
 
 log = logging.getLogger(__name__)
 
@@ -194,6 +196,8 @@ class _Peer:
         "last",
         "last_mono",
         "previous",
+        "primed_us",
+        "ready_us",
         "received",
         "restarts",
         "status",
@@ -215,6 +219,9 @@ class _Peer:
         self.restarts = 0
         self.clock = OffsetEstimator()
         self.clock_warned = False
+        self.ready_us: int | None = None
+        self.primed_us: int | None = None
+        """Its start-agreement announcements (fleet µs; :mod:`companion.start`)."""
 
 
 _CLOSED = object()
@@ -266,6 +273,7 @@ class MeshNode:
         self._seq = time.time_ns() // 1000  # µs since the epoch: a restart continues upwards
         self._own: VehicleState | None = None
         self._last_sent_time: float | None = None
+        self._last_announce: float | None = None
         self._start_time: float | None = None
         self._start_mono = time.monotonic()
         self._latency = np.full(max(1, latency_samples), np.nan)
@@ -445,6 +453,9 @@ class MeshNode:
             self._drop(why)
             return
         self._clock_sample(peer, pkt)
+        if pkt.flags & STAGE_FLAGS:
+            self._stage(peer, pkt, why)
+            return
         now = self._clock()
         if now is not None:
             if pkt.mission_time < now - self.settings.stale_after_s:
@@ -486,6 +497,35 @@ class MeshNode:
             self._emit(kind, peer, now, self._age(peer, now, time.monotonic()))
         if self._waiters:
             self._wake()
+
+    def _stage(self, peer: _Peer, pkt: MeshPacket, why: DropReason | None) -> None:
+        """A start-agreement announcement: its stamp is a fleet time, not a mission time, so
+        it skips the freshness checks and never becomes the peer's state."""
+        if why is DropReason.WINDOW:
+            self._drop(why)
+            return
+        if peer.window.top is None:
+            peer.first_seq = pkt.seq
+        peer.window.commit(pkt.seq)
+        self._accepted += 1
+        peer.received += 1
+        if pkt.flags & HealthFlags.PRIMED:
+            peer.primed_us = from_wire(pkt.mission_time)
+        elif pkt.flags & HealthFlags.READY:
+            peer.ready_us = from_wire(pkt.mission_time)
+
+    def stage_times(self) -> list[tuple[int | None, int | None]]:
+        """Per vehicle (fleet order; own row empty): (READY, PRIMED) fleet µs heard."""
+        return [(None, None) if p is None else (p.ready_us, p.primed_us) for p in self._peers]
+
+    def announce(self, state: VehicleState, pace_s: float) -> bool:
+        """Before the start: send a READY/PRIMED announcement (``state.flags``, its stage time
+        in ``state.mission_time``) at most ``rate_hz`` by ``pace_s`` (the tick's time)."""
+        last = self._last_announce
+        if last is not None and 0.0 <= pace_s - last < 0.9 * self._period:
+            return False
+        self._last_announce = pace_s
+        return self.send(state, force=True)
 
     def _clock_sample(self, peer: _Peer, pkt: MeshPacket) -> None:
         """Feed the sender's clock offset estimate; one warning line when it leaves the

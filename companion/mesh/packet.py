@@ -65,6 +65,16 @@ class HealthFlags(IntFlag):
     ESTIMATE_BAD = 1 << 7
     """The sender's own position estimate is not trustworthy."""
     MISSION_ACTIVE = 1 << 8
+    READY = 1 << 9
+    """Before the start: the sender is ready (set up, streaming, in OFFBOARD, disarmed) and
+    ``mission_time`` carries the fleet time (Unix s) it became ready (docs/mesh.md)."""
+    PRIMED = 1 << 10
+    """Before the start: the sender is armed and ``mission_time`` carries the fleet time (Unix
+    s) it armed; the fleet starts at the latest of these plus ``[link] start_lead_s``."""
+
+
+STAGE_FLAGS = HealthFlags.READY | HealthFlags.PRIMED
+"""A packet with either bit is a start-agreement announcement, not a mission-time state."""
 
 
 NO_FLAGS = HealthFlags(0)

@@ -102,6 +102,8 @@ class SitlRun:
     """Wall seconds the teardown took until the companions were gone, and in total."""
     netns: dict | None = None
     """``--netns``: impairment settings and link counters (metrics.json ``impairment``)."""
+    mission_offset_s: float | None = None
+    """Bridge time of mission time 0 as the run found it (``start = "fleet"``: agreed)."""
 
 
 def effective_config(
@@ -134,15 +136,45 @@ def effective_config(
     return target
 
 
-def mission_offset_s(config: FleetConfig) -> float:
-    """Bridge time of mission time 0 (companions start on the autopilot clock in SITL)."""
+def mission_offset_s(config: FleetConfig) -> float | None:
+    """Bridge time of mission time 0: ``start_at_s`` on the autopilot clock; None when the
+    companions agree it over the mesh (``start = "fleet"``: :func:`agreed_offset_s`)."""
     link = parse_link_section(config)
+    if link.start is StartRule.FLEET:
+        return None
     if link.start is not StartRule.AUTOPILOT_CLOCK:
         raise ConfigError(
-            'link.start: fleet sitl needs start = "autopilot_clock" so every '
+            'link.start: fleet sitl needs start = "autopilot_clock" or "fleet" so every '
             "companion starts on the same simulated tick"
         )
     return link.start_at_s
+
+
+_AGREED = re.compile(r"fleet start agreed: mission time 0 at fleet time ([0-9.]+)")
+_BRIDGE_UNIX = re.compile(r"bridge time 0 is Unix ([0-9.]+)")
+
+
+def agreed_offset_s(run: SitlRun) -> float | None:
+    """``start = "fleet"``: bridge time of the start the companions agreed (the first one's
+    log line), against the bridge's own Unix time base (lockstep: its fixed epoch)."""
+    from sitl_bridge.autopilot.timesync import LOCKSTEP_EPOCH_UNIX_US
+
+    fleet_s = None
+    for child in run.children.values():
+        with contextlib.suppress(OSError):
+            match = _AGREED.search(child.log.read_text(errors="replace"))
+            if match:
+                fleet_s = float(match.group(1))
+                break
+    if fleet_s is None:
+        return None
+    if run.options.lockstep:
+        return fleet_s - LOCKSTEP_EPOCH_UNIX_US / 1e6
+    with contextlib.suppress(OSError):
+        match = _BRIDGE_UNIX.search((run.options.out / "logs" / "bridge.log").read_text())
+        if match:
+            return fleet_s - float(match.group(1))
+    return None
 
 
 def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -> None:
@@ -153,11 +185,15 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
     logs.mkdir(parents=True, exist_ok=True)
     clock = "--lockstep" if opts.lockstep else "--realtime"
     offset = mission_offset_s(config)
+    agreed = offset is None
+    if offset is None:
+        offset = math.inf  # until the companions' agreed start is read from their logs
     duration = config.mission.duration_s
     # Lockstep runs as fast as the host allows, so a loaded host stretches the wall time without
     # anything being wrong: the budget is loose and a stall watchdog (simulated time standing
     # still) catches real hangs. Real time has to keep up with the wall clock.
-    budget = opts.wall_timeout_s or (offset + duration + 90.0) * (30.0 if opts.lockstep else 1.5)
+    ahead = 10.0 if agreed else offset
+    budget = opts.wall_timeout_s or (ahead + duration + 90.0) * (30.0 if opts.lockstep else 1.5)
     started = time.monotonic()
     say = progress or (lambda _line: None)
     topo = None
@@ -209,7 +245,12 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
         last_report, last_phase = 0.0, ""
         progress_t, progress_wall = -math.inf, time.monotonic()
         while True:
-            now = _latest_time(truth) - offset
+            if agreed and not math.isfinite(watch.offset):
+                found = agreed_offset_s(run)
+                watch.offset = math.inf if found is None else found
+            offset = run.mission_offset_s = watch.offset
+            bridge_now = _latest_time(truth)
+            now = bridge_now - offset
             for vid, at in opts.kill:
                 child = run.children[vid]
                 if child.killed_at is None and now >= at and child.proc.poll() is None:
@@ -233,8 +274,8 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             if time.monotonic() - started > budget:
                 run.failures.append(f"mission not completed within {budget:.0f} s of wall time")
                 break
-            if now > progress_t:
-                progress_t, progress_wall = now, time.monotonic()
+            if bridge_now > progress_t:
+                progress_t, progress_wall = bridge_now, time.monotonic()
             elif time.monotonic() - progress_wall > STALL_S:
                 run.failures.append(
                     f"simulation stalled: t = {now:.1f} s did not advance for {STALL_S:.0f} s"

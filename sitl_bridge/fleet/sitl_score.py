@@ -9,6 +9,7 @@ companions' own clocks) move the numbers from the idealised loop.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -38,7 +39,9 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     config, out = run.config, run.options.out
     sim = load_simulation_config(config)
     truth = load_bridge_states(out / "bridge" / "states.csv", config.ids)
-    offset = mission_offset_s(config)
+    offset = run.mission_offset_s
+    if offset is None or not math.isfinite(offset):
+        offset = mission_offset_s(config) or 0.0
     record = record_from_truth(config, truth, offset)
     flight_logs = {}
     for vid, child in run.children.items():
