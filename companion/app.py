@@ -99,7 +99,12 @@ class Companion:
         system_id = vehicle.index + 1
         async with contextlib.AsyncExitStack() as stack:
             link = await stack.enter_async_context(
-                MavlinkConnection(url, system_id, signing_key=self.settings.signing_key)
+                MavlinkConnection(
+                    url,
+                    system_id,
+                    signing_key=self.settings.signing_key,
+                    link_timeout_s=self.settings.link_timeout_s,
+                )
             )
             ap = Px4Autopilot(
                 link,
@@ -306,6 +311,7 @@ class Companion:
             "armed": ap.telemetry.armed,
             "received": ap.link.counters.received,
             "bad": ap.link.counters.bad_data + ap.link.counters.bad_signature,
+            "dropped": dict(ap.link.counters.dropped),
             "latency_p50_ms": 1e3 * p50 if math.isfinite(p50) else None,
             "latency_p99_ms": 1e3 * p99 if math.isfinite(p99) else None,
             "deadline_misses": loop.stats.deadline_misses,

@@ -85,8 +85,11 @@ class FlightDirector:
             self.events.put_nowait(f"{phase.value}{': ' + why if why else ''}")
 
     def mission_time(self) -> float | None:
+        """None also once the autopilot's clock restarted: no mission is flown on that clock."""
         s = self.ap.state
-        return None if s is None else self.clock.mission_time(s.time_boot_ms, s.received_monotonic)
+        if s is None or self.ap.rebooted:
+            return None
+        return self.clock.mission_time(s.time_boot_ms, s.received_monotonic)
 
     # -- operator requests (MQTT, signals) ------------------------------------------------
 
@@ -211,7 +214,9 @@ class FlightDirector:
             t = self.mission_time() or 0.0
             mode = self.ap.telemetry.mode
             if self.phase is FlightPhase.FLYING:
-                if t >= self.duration_s:
+                if self.ap.rebooted:
+                    self._enter(FlightPhase.AUTOPILOT, "autopilot rebooted: mission stopped")
+                elif t >= self.duration_s:
                     if not self.settings.land_at_end:
                         await self._hand_over(AutopilotAction.HOLD, "mission complete")
                         self._enter(FlightPhase.DONE, "holding at mission end")
@@ -264,4 +269,6 @@ class FlightDirector:
 
     async def _until(self, predicate) -> None:
         while not predicate():
+            if self.ap.rebooted:
+                raise FlightError("autopilot rebooted before take-off: not starting the mission")
             await self.pacer.pause()

@@ -12,6 +12,7 @@ from enum import StrEnum
 from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
+from companion.link.latch import DEFAULT_LINK_TIMEOUT_S
 
 
 class StartRule(StrEnum):
@@ -81,6 +82,9 @@ class LinkSettings:
     """MAVLink 2 signing key (32 bytes) from ``signing_key`` (hex) or ``signing_key_file``."""
     local_frame: LocalFrameRule = LocalFrameRule.GPS_ORIGIN
     """How local positions map to the fleet's world frame (see :class:`LocalFrameRule`)."""
+    link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
+    """Autopilot silence (wall s) after which the link may latch another autopilot address and
+    its clock may restart (a reboot, which stops the mission). See docs/companion.md."""
 
 
 PX4_COM_OF_LOSS_T_S = 1.0
@@ -113,6 +117,9 @@ def parse_link_section(config: FleetConfig, read_key: bool = True) -> LinkSettin
         signing_key=_signing_key(r, config) if read_key else _skip_key(r),
         local_frame=LocalFrameRule(
             r.string("local_frame", d.local_frame.value, choices=[x.value for x in LocalFrameRule])
+        ),
+        link_timeout_s=r.number(
+            "link_timeout_s", d.link_timeout_s, positive=True, minimum=0.5, maximum=600.0
         ),
     )
     r.done()

@@ -7,39 +7,36 @@ MAV_COMP_ID_ONBOARD_COMPUTER) on the autopilot's system id, which is also what m
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import time
 from collections.abc import AsyncIterator
-from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.link.latch import DEFAULT_LINK_TIMEOUT_S, AutopilotLatch, LinkCounters, Peer
 from companion.link.transport import open_transport
 from companion.link.url import LinkUrl
 
+log = logging.getLogger("companion.link")
+
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-# PX4 accepts these unsigned even with signing on; so do we from the autopilot.
-UNSIGNED_ALLOWED = frozenset(
-    {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
-)
 _SIGNING_EPOCH_US = 1_420_070_400 * 1_000_000  # 2015-01-01, MAVLink's signing epoch
+YIELD_EVERY_CHUNKS = 32
+"""Receiving hands the event loop back at least this often, however full its queue."""
 
-
-@dataclass
-class LinkCounters:
-    """What the link dropped and why; reported in telemetry and on shutdown."""
-
-    received: int = 0
-    sent: int = 0
-    bad_data: int = 0
-    bad_signature: int = 0
-    foreign: int = 0
-    """Well-formed messages from a system other than our autopilot."""
-    queue_dropped: int = 0
-    by_type: dict[str, int] = field(default_factory=dict)
+__all__ = ["COMPANION_COMPONENT", "LinkCounters", "MavlinkConnection", "guard_signature_check"]
 
 
 class MavlinkConnection:
-    """One MAVLink endpoint. ``async with MavlinkConnection(url, sysid) as link: ...``."""
+    """One MAVLink endpoint to one autopilot. ``async with MavlinkConnection(url, sysid) as link``.
+
+    With a signing key every message from the autopilot must be signed, HEARTBEAT included
+    (PX4 signs everything it sends once it has a key, docs/sitl-bridge.md). Whatever is not a
+    well-formed message from the latched autopilot (:mod:`companion.link.latch`) is dropped and
+    counted in :attr:`counters`; :meth:`accept` is that whole receive rule, bytes in, messages
+    out, with no socket.
+    """
 
     def __init__(
         self,
@@ -47,7 +44,10 @@ class MavlinkConnection:
         system_id: int,
         component_id: int = COMPANION_COMPONENT,
         signing_key: bytes | None = None,
+        link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
+        autopilot_system: int | None = None,
     ) -> None:
+        """``system_id``: ours, which is also the autopilot's unless ``autopilot_system``."""
         self.url = url
         self.counters = LinkCounters()
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
@@ -59,9 +59,15 @@ class MavlinkConnection:
             self._mav.signing.sign_outgoing = True
             self._mav.signing.link_id = 0
             self._mav.signing.timestamp = self._signing_now()
-            self._mav.signing.allow_unsigned_callback = lambda _mav, msg_id: (
-                msg_id in UNSIGNED_ALLOWED
-            )
+            self._mav.signing.allow_unsigned_callback = _refuse_unsigned
+            guard_signature_check(self._mav)
+        self.latch = AutopilotLatch(
+            system_id if autopilot_system is None else autopilot_system,
+            self.counters,
+            timeout_s=link_timeout_s,
+            require_signed=signing_key is not None,
+        )
+        self._datagrams = url.scheme != "serial"
         self._transport = None
         self.received_monotonic = 0.0
         """``time.monotonic()`` when the message :meth:`messages` last yielded came off the
@@ -76,8 +82,13 @@ class MavlinkConnection:
         """The pymavlink codec, for ``*_encode`` message constructors."""
         return self._mav
 
+    @property
+    def peer(self) -> Peer | None:
+        """The latched autopilot (None until its first valid HEARTBEAT)."""
+        return self.latch.peer
+
     async def __aenter__(self) -> MavlinkConnection:
-        self._transport = await open_transport(self.url)
+        self._transport = await open_transport(self.url, self.latch)
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -87,36 +98,101 @@ class MavlinkConnection:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+            log.info("link %s: %s", self.url, self.counters.summary())
 
     def send(self, message: mavlink.MAVLink_message) -> None:
-        """Pack and send now (UDP sendto / serial write never block the loop)."""
+        """Pack and send now, to the latched autopilot only (never blocks the loop)."""
         if self._transport is None:
             return
         self._transport.send(message.pack(self._mav))
         self.counters.sent += 1
 
     async def messages(self) -> AsyncIterator[mavlink.MAVLink_message]:
-        """Every well-formed message received, in order; bad bytes are counted, not raised."""
+        """Every well-formed message from the latched autopilot, in order."""
+        chunks = 0
         while self._transport is not None:
             chunk = await self._transport.recv()
+            chunks += 1
+            if chunks % YIELD_EVERY_CHUNKS == 0:
+                await asyncio.sleep(0)  # a full queue never suspends recv(): let others run
+            if self._transport is None:
+                return
             self.counters.queue_dropped = self._transport.dropped
-            self.received_monotonic = getattr(
-                self._transport, "received_monotonic", time.monotonic()
-            )
-            try:
-                parsed = self._mav.parse_buffer(chunk) or []
-            except Exception:  # pymavlink raises on some malformed signed frames
-                self.counters.bad_data += 1
-                continue
-            for msg in parsed:
-                kind = msg.get_type()
-                if kind == "BAD_DATA":
-                    reason = getattr(msg, "reason", "")
-                    if "signature" in str(reason).lower():
-                        self.counters.bad_signature += 1
-                    else:
-                        self.counters.bad_data += 1
-                    continue
-                self.counters.received += 1
-                self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+            for msg in self.accept(
+                chunk, self._transport.received_from, self._transport.received_monotonic
+            ):
                 yield msg
+
+    def accept(
+        self, chunk: bytes, source: tuple[str, int] | None = None, at: float | None = None
+    ) -> list[mavlink.MAVLink_message]:
+        """The messages of one received chunk that come from the latched autopilot.
+
+        ``source``: the UDP address it came from (None: serial); ``at``: its arrival
+        (``time.monotonic()``). Bad bytes, bad or missing signatures and other senders are
+        counted by reason, never raised.
+        """
+        self.received_monotonic = time.monotonic() if at is None else at
+        signing = self._mav.signing
+        bad_sig, refused = signing.badsig_count, signing.reject_count
+        try:
+            parsed = self._mav.parse_buffer(chunk) or []
+        except Exception:  # pymavlink raises on some malformed signed frames
+            parsed = []
+            self.counters.drop("bad_data")
+        if self._datagrams and self._mav.buf_len() > 0:
+            self.counters.drop("bad_data")  # UDP keeps frames whole: a cut one is garbage
+            self._discard_partial()
+        if signing.badsig_count != bad_sig:
+            self.counters.drop("bad_signature", signing.badsig_count - bad_sig)
+        unsigned = (signing.reject_count - refused) - (signing.badsig_count - bad_sig)
+        if unsigned > 0:
+            self.counters.drop("unsigned", unsigned)
+        out = []
+        for msg in parsed:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                if "signature" not in str(getattr(msg, "reason", "")).lower():
+                    self.counters.drop("bad_data")
+                continue  # signature failures were counted from pymavlink's tallies
+            if not self.latch.admit(msg, source, self.received_monotonic):
+                continue
+            self.counters.received += 1
+            self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+            out.append(msg)
+        return out
+
+    def _discard_partial(self) -> None:
+        """Forget a frame cut short by the end of its datagram, so it cannot eat the next."""
+        self._mav.buf = bytearray()
+        self._mav.buf_index = 0
+        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+def _refuse_unsigned(_mav, _msg_id: int) -> bool:
+    """No exceptions: PX4 signs every message it sends once it has a key."""
+    return False
+
+
+def guard_signature_check(mav: mavlink.MAVLink) -> None:
+    """Make a frame that fails verification leave the replay window as it was.
+
+    pymavlink records a stream's timestamp before it compares the signature, so one forged
+    frame with a far-future timestamp would make every genuine frame of that stream "old"
+    (MAVLink's C library checks the signature first). Wraps this codec's check to restore it.
+    """
+    original = mav.check_signature
+
+    def checked(msgbuf, src_system: int, src_component: int) -> bool:
+        streams = mav.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        ok = original(msgbuf, src_system, src_component)
+        if not ok:
+            if before is None:
+                streams.pop(key, None)
+            else:
+                streams[key] = before
+        return ok
+
+    mav.check_signature = checked

@@ -9,51 +9,31 @@ byte-wise in the float field.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import struct
 import time
-from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import frames
 from companion.clock import Pacer
+from companion.link.boot_clock import BootClock, ClockRules, Verdict
 from companion.link.connection import MavlinkConnection
+from companion.link.telemetry import OwnState, Px4Mode, Telemetry, yaw_rate_from_attitude
 from companion.link.url import LinkError
 
+__all__ = [
+    "ACCELERATION_YAW_RATE_MASK",
+    "OwnState",
+    "Px4Autopilot",
+    "Px4Mode",
+    "Telemetry",
+    "yaw_rate_from_attitude",
+]
 
-class Px4Mode(Enum):
-    """PX4 main/sub modes as (main, sub) of custom_mode = main << 16 | sub << 24."""
-
-    MANUAL = (1, 0)
-    ALTCTL = (2, 0)
-    POSCTL = (3, 0)
-    READY = (4, 1)
-    TAKEOFF = (4, 2)
-    HOLD = (4, 3)
-    MISSION = (4, 4)
-    RTL = (4, 5)
-    LAND = (4, 6)
-    ACRO = (5, 0)
-    OFFBOARD = (6, 0)
-    STABILIZED = (7, 0)
-    UNKNOWN = (0, 0)
-
-    @property
-    def custom_mode(self) -> int:
-        main, sub = self.value
-        return (main << 16) | (sub << 24)
-
-    @classmethod
-    def decode(cls, custom_mode: int) -> Px4Mode:
-        main = (custom_mode >> 16) & 0xFF
-        sub = (custom_mode >> 24) & 0xFF
-        for mode in cls:
-            if mode.value == (main, sub if main == 4 else 0):
-                return mode
-        return cls.UNKNOWN
+log = logging.getLogger("companion.link")
 
 
 # Acceleration + yaw rate (PX4 flies acceleration-only setpoints; position/velocity/yaw ignored).
@@ -68,68 +48,6 @@ ACCELERATION_YAW_RATE_MASK = (
 )
 ACK_TIMEOUT_S = 0.5
 ACK_RETRIES = 3
-
-
-@dataclass(frozen=True)
-class OwnState:
-    """The vehicle's state from its autopilot, world ENU."""
-
-    time_boot_ms: int
-    """Autopilot time of the LOCAL_POSITION_NED it came from (simulated time in lockstep)."""
-    position: np.ndarray
-    velocity: np.ndarray
-    yaw: float
-    yaw_rate: float
-    received_monotonic: float
-    """time.monotonic() when its LOCAL_POSITION_NED came off the socket (stamped by the
-    transport): the start of the receipt -> setpoint latency, and the base of staleness."""
-
-
-@dataclass
-class Telemetry:
-    """The latest of each message the companion uses, with arrival times."""
-
-    heartbeat: object | None = None
-    heartbeat_at: float = -math.inf
-    local_position: object | None = None
-    attitude: object | None = None
-    extended_state: object | None = None
-    sys_status: object | None = None
-    home: object | None = None
-    gps_origin: object | None = None
-
-    @property
-    def mode(self) -> Px4Mode:
-        return (
-            Px4Mode.UNKNOWN
-            if self.heartbeat is None
-            else Px4Mode.decode(self.heartbeat.custom_mode)
-        )
-
-    @property
-    def armed(self) -> bool:
-        return bool(
-            self.heartbeat and self.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        )
-
-    @property
-    def landed(self) -> bool:
-        if self.extended_state is None:
-            return True
-        return self.extended_state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-
-    @property
-    def system_status(self) -> int:
-        return -1 if self.heartbeat is None else self.heartbeat.system_status
-
-
-def yaw_rate_from_attitude(att) -> float:
-    """World yaw rate (ENU, about up) from ATTITUDE's body rates by the ZYX kinematics."""
-    cos_pitch = math.cos(att.pitch)
-    if abs(cos_pitch) < 1e-3:
-        return 0.0
-    ned = (att.pitchspeed * math.sin(att.roll) + att.yawspeed * math.cos(att.roll)) / cos_pitch
-    return -ned
 
 
 class Px4Autopilot:
@@ -153,9 +71,12 @@ class Px4Autopilot:
         self.status_texts: list[str] = []
         self._acks: dict[int, asyncio.Queue] = {}
         self._params: dict[str, asyncio.Queue] = {}
-        self._state_changed = asyncio.Condition()
+        self._state_event = asyncio.Event()
+        self._state_seq = 0
         self._heartbeat_seen = asyncio.Event()
         self._state: OwnState | None = None
+        self.clock = BootClock(ClockRules(restart_after_s=link.latch.timeout_s))
+        """The autopilot's ``time_boot_ms`` rules (:mod:`companion.link.boot_clock`)."""
         self._learn_frame = local_frame is None
         self.pacer = Pacer(lockstep=False)
         """Replaced by the companion's shared pacer (lockstep: waits count ticks)."""
@@ -165,24 +86,39 @@ class Px4Autopilot:
     async def receive(self) -> None:
         """Consume the link forever, updating telemetry and waking waiters."""
         async for msg in self.link.messages():
-            if msg.get_srcSystem() != self.target_system:
-                self.link.counters.foreign += 1
-                continue
-            await self._handle(msg)
+            self._handle(msg)
 
-    async def _handle(self, msg) -> None:
+    def ingest(
+        self, chunk: bytes, source: tuple[str, int] | None = None, at: float | None = None
+    ) -> int:
+        """One received chunk through the whole receive path, without a socket (tests, fuzzing):
+        the link's latch and signature rules, then the clock rules and telemetry. Returns how
+        many messages were admitted."""
+        messages = self.link.accept(chunk, source, at)
+        for msg in messages:
+            self._handle(msg)
+        return len(messages)
+
+    @property
+    def rebooted(self) -> bool:
+        """The autopilot's clock restarted (a reboot, or a clock unusable for the link timeout):
+        the flight must fail safe, never fly the mission on that clock."""
+        return self.clock.restarts > 0
+
+    def _handle(self, msg) -> None:
+        """Dispatch one message admitted by the link (from the latched autopilot)."""
         kind = msg.get_type()
         t = self.telemetry
+        if kind in ("LOCAL_POSITION_NED", "ATTITUDE") and not self._clock_admits(msg):
+            return
         if kind == "HEARTBEAT":
-            if msg.get_srcComponent() != self.target_component:
-                return
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return  # the latched component's other heartbeats say nothing of its mode
             t.heartbeat, t.heartbeat_at = msg, time.monotonic()
             self._heartbeat_seen.set()
         elif kind == "LOCAL_POSITION_NED":
             t.local_position = msg
             self._update_state(msg)
-            async with self._state_changed:
-                self._state_changed.notify_all()
         elif kind == "ATTITUDE":
             t.attitude = msg
         elif kind == "EXTENDED_SYS_STATE":
@@ -210,6 +146,20 @@ class Px4Autopilot:
             text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else ""
             self.status_texts = [*self.status_texts[-49:], text]
 
+    def _clock_admits(self, msg) -> bool:
+        """The ``time_boot_ms`` rules; a rejected message is counted and has no effect."""
+        verdict = self.clock.judge(msg.time_boot_ms, self.link.received_monotonic, msg.get_type())
+        if verdict in (Verdict.FORWARD, Verdict.BACKWARD, Verdict.REORDERED):
+            self.link.counters.drop(verdict.value)
+            return False
+        if verdict is Verdict.RESTART:
+            self.link.counters.reboots += 1
+            log.warning(
+                "autopilot clock restarted at time_boot_ms %d (reboot?): the flight fails safe",
+                msg.time_boot_ms,
+            )
+        return True
+
     def _update_state(self, lp) -> None:
         values = (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz)
         if not all(math.isfinite(v) for v in values):
@@ -227,21 +177,31 @@ class Px4Autopilot:
             yaw_rate=float(yaw_rate),
             received_monotonic=self.link.received_monotonic,
         )
+        self._state_seq += 1
+        event, self._state_event = self._state_event, asyncio.Event()
+        event.set()  # wakes next_state's waiters
 
     @property
     def state(self) -> OwnState | None:
         return self._state
 
     async def next_state(self, after_ms: int, timeout: float) -> OwnState | None:
-        """The first state newer than ``after_ms`` (the lockstep tick), or None on timeout."""
+        """The first state newer than ``after_ms`` (the lockstep tick), or None on timeout.
+        After an autopilot clock restart any new state is newer."""
+        seq = self._state_seq
+
+        def ready() -> bool:
+            s = self._state
+            if s is None:
+                return False
+            return s.time_boot_ms > after_ms or (self.rebooted and self._state_seq != seq)
 
         # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancellation that
         # arrives with the tick, and the cancelled control loop then runs on forever.
         try:
-            async with asyncio.timeout(timeout), self._state_changed:
-                await self._state_changed.wait_for(
-                    lambda: self._state is not None and self._state.time_boot_ms > after_ms
-                )
+            async with asyncio.timeout(timeout):
+                while not ready():
+                    await self._state_event.wait()
                 return self._state
         except TimeoutError:
             return None

@@ -4,7 +4,12 @@ A transport only moves bytes; framing, signing and PX4 semantics live above it. 
 bounded queue so a flood from the autopilot can never grow memory: the oldest chunks go first
 and are counted. Each chunk is stamped with ``time.monotonic()`` as it comes off the socket, so
 the layers above can measure from the moment a message arrived rather than from when the
-reader got to it (``received_monotonic``: the stamp of the chunk :meth:`recv` last returned).
+reader got to it (``received_monotonic``: the stamp of the chunk :meth:`recv` last returned),
+and with the address it came from (``received_from``).
+
+A UDP transport never picks its peer itself: with a :class:`~companion.link.latch.AutopilotLatch`
+it refuses datagrams from anyone but the latched autopilot before they are queued (so a flood
+never displaces the autopilot's datagrams), and ``udpin`` sends only to the latched address.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import os
 import time
 from typing import Protocol
 
+from companion.link.latch import AutopilotLatch
 from companion.link.url import LinkError, LinkUrl
 
 QUEUE_CHUNKS = 4096
@@ -25,6 +31,8 @@ class ByteTransport(Protocol):
     """Received chunks discarded because the reader fell behind."""
     received_monotonic: float
     """``time.monotonic()`` when the chunk :meth:`recv` last returned came off the socket."""
+    received_from: tuple[str, int] | None
+    """The UDP address that chunk came from (None on a serial port)."""
 
     def send(self, data: bytes) -> None: ...
 
@@ -35,29 +43,31 @@ class ByteTransport(Protocol):
 
 class _Inbox:
     def __init__(self) -> None:
-        self.queue: asyncio.Queue[tuple[float, bytes]] = asyncio.Queue(QUEUE_CHUNKS)
+        self.queue: asyncio.Queue[tuple[float, bytes, tuple | None]] = asyncio.Queue(QUEUE_CHUNKS)
         self.dropped = 0
         self.received_monotonic = 0.0
+        self.received_from: tuple[str, int] | None = None
 
-    def put(self, data: bytes) -> None:
+    def put(self, data: bytes, source: tuple[str, int] | None = None, at: float | None = None):
         if self.queue.full():
             self.queue.get_nowait()
             self.dropped += 1
-        self.queue.put_nowait((time.monotonic(), data))
+        self.queue.put_nowait((time.monotonic() if at is None else at, data, source))
 
     async def get(self) -> bytes:
-        self.received_monotonic, data = await self.queue.get()
+        self.received_monotonic, data, self.received_from = await self.queue.get()
         return data
 
 
 class UdpTransport(asyncio.DatagramProtocol):
-    """``udpin`` binds and replies to the last peer heard; ``udpout`` talks to a fixed peer."""
+    """``udpin`` binds and talks to the latched autopilot only; ``udpout`` has a fixed peer."""
 
-    def __init__(self, url: LinkUrl) -> None:
+    def __init__(self, url: LinkUrl, latch: AutopilotLatch | None = None) -> None:
         self.url = url
+        self.latch = latch
         self._inbox = _Inbox()
         self._transport: asyncio.DatagramTransport | None = None
-        self._peer: tuple[str, int] | None = (
+        self._fixed_peer: tuple[str, int] | None = (
             (url.host, url.port) if url.scheme == "udpout" else None
         )
 
@@ -70,8 +80,16 @@ class UdpTransport(asyncio.DatagramProtocol):
         return self._inbox.received_monotonic
 
     @property
+    def received_from(self) -> tuple[str, int] | None:
+        return self._inbox.received_from
+
+    @property
     def peer(self) -> tuple[str, int] | None:
-        return self._peer
+        """Where :meth:`send` goes: the fixed peer, or the latched autopilot's address."""
+        if self._fixed_peer is not None:
+            return self._fixed_peer
+        latched = self.latch.peer if self.latch is not None else None
+        return None if latched is None else latched.address
 
     async def open(self) -> UdpTransport:
         loop = asyncio.get_running_loop()
@@ -81,7 +99,7 @@ class UdpTransport(asyncio.DatagramProtocol):
                     lambda: self, local_addr=(self.url.host, self.url.port)
                 )
             else:
-                await loop.create_datagram_endpoint(lambda: self, remote_addr=self._peer)
+                await loop.create_datagram_endpoint(lambda: self, remote_addr=self._fixed_peer)
         except OSError as exc:
             raise LinkError(f"{self.url}: cannot open UDP socket ({exc.strerror or exc})") from None
         return self
@@ -90,18 +108,20 @@ class UdpTransport(asyncio.DatagramProtocol):
         self._transport = transport
 
     def datagram_received(self, data: bytes, addr) -> None:
-        if self.url.scheme == "udpin":
-            self._peer = addr[:2]
-        self._inbox.put(data)
+        source = (addr[0], addr[1])
+        if self.latch is not None and not self.latch.admits_address(source):
+            return  # shed before queueing or parsing: counted by the latch
+        self._inbox.put(data, source)
 
     def error_received(self, exc: Exception) -> None:  # ICMP port unreachable etc.: keep going
         pass
 
     def send(self, data: bytes) -> None:
-        if self._transport is None or self._peer is None:
-            return  # udpin before the autopilot spoke: nobody to talk to yet
+        peer = self.peer
+        if self._transport is None or peer is None:
+            return  # udpin before an autopilot was latched: nobody to talk to yet
         if self.url.scheme == "udpin":
-            self._transport.sendto(data, self._peer)
+            self._transport.sendto(data, peer)
         else:
             self._transport.sendto(data)
 
@@ -130,6 +150,9 @@ class SerialTransport:
     @property
     def received_monotonic(self) -> float:
         return self._inbox.received_monotonic
+
+    received_from = None
+    """A serial port has one peer and no addresses."""
 
     async def open(self) -> SerialTransport:
         import serial  # pyserial, only needed on serial links
@@ -171,7 +194,9 @@ class SerialTransport:
             self._port = None
 
 
-async def open_transport(url: LinkUrl) -> UdpTransport | SerialTransport:
+async def open_transport(
+    url: LinkUrl, latch: AutopilotLatch | None = None
+) -> UdpTransport | SerialTransport:
     if url.scheme == "serial":
         return await SerialTransport(url).open()
-    return await UdpTransport(url).open()
+    return await UdpTransport(url, latch).open()

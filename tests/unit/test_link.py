@@ -157,3 +157,198 @@ def test_world_readable_key_file_is_refused(tmp_path):
         _link({"signing_key_file": str(key)})
     key.chmod(0o600)
     assert _link({"signing_key_file": str(key)}).signing_key == bytes([0xCD]) * 32
+
+
+# -- the receive path: latch, signatures, clock (bytes in, no socket, explicit arrival times) --
+
+AP = ("127.0.0.1", 14580)
+ATTACKER = ("127.0.0.1", 40000)
+KEY = bytes(range(32))
+
+
+def _sender(system=3, component=1, key=None):
+    """An encoder standing for one MAVLink sender (the autopilot, or someone forging it)."""
+    from companion.link.connection import MavlinkConnection
+
+    mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 0
+        mav.signing.timestamp = MavlinkConnection._signing_now()
+    return mav
+
+
+def _hb(mav, mode=None, autopilot=mavlink.MAV_AUTOPILOT_PX4):
+    from companion.link.px4 import Px4Mode
+
+    custom = (mode or Px4Mode.OFFBOARD).custom_mode
+    msg = mav.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR, autopilot, 0x9D, custom, mavlink.MAV_STATE_ACTIVE
+    )
+    return msg.pack(mav)
+
+
+def _lpn(mav, ms, x=0.0):
+    return mav.local_position_ned_encode(ms, x, 0.0, -1.0, 0.0, 0.0, 0.0).pack(mav)
+
+
+def _ack(mav, command=mavlink.MAV_CMD_COMPONENT_ARM_DISARM):
+    return mav.command_ack_encode(command, mavlink.MAV_RESULT_ACCEPTED).pack(mav)
+
+
+def _autopilot(key=None, timeout_s=5.0, scheme="udpin"):
+    from companion import frames
+    from companion.link.connection import MavlinkConnection
+    from companion.link.px4 import Px4Autopilot
+
+    link = MavlinkConnection(
+        LinkUrl(scheme, "127.0.0.1", 9), 3, signing_key=key, link_timeout_s=timeout_s
+    )
+    return Px4Autopilot(link, 3, local_frame=frames.LocalFrame((0.0, 0.0, 0.0)))
+
+
+def test_the_first_autopilot_heartbeat_latches_and_everything_else_is_dropped_by_reason():
+    from companion.link.px4 import Px4Mode
+
+    ap, real = _autopilot(), _sender()
+    assert ap.ingest(_lpn(real, 100), AP, at=1.0) == 0  # nothing latched yet
+    assert (
+        ap.ingest(_hb(_sender(component=191), autopilot=mavlink.MAV_AUTOPILOT_INVALID), AP, at=1.0)
+        == 0
+    )  # not an AP
+    assert ap.link.peer is None
+    assert ap.ingest(_hb(real), AP, at=1.0) == 1
+    assert ap.link.peer.address == AP and ap.link.peer.component == 1
+    assert ap.ingest(_hb(_sender(), Px4Mode.HOLD), ATTACKER, at=1.1) == 0
+    assert ap.ingest(_ack(_sender()), ATTACKER, at=1.1) == 0
+    assert ap.ingest(_hb(_sender(system=4), Px4Mode.HOLD), AP, at=1.1) == 0
+    assert ap.ingest(_hb(_sender(component=2), Px4Mode.HOLD), AP, at=1.1) == 0
+    assert ap.ingest(b"\xfd\x09junk" * 20, AP, at=1.1) == 0
+    assert ap.telemetry.mode is Px4Mode.OFFBOARD  # no forged mode got in
+    dropped = ap.link.counters.dropped
+    assert dropped["unlatched"] == 2 and dropped["foreign_address"] == 2
+    assert dropped["foreign_system"] == 1 and dropped["foreign_component"] == 1
+    assert dropped["bad_data"] >= 1
+    assert ap.ingest(_lpn(real, 200), AP, at=1.2) == 1 and ap.state.time_boot_ms == 200
+
+
+def test_the_transport_sheds_other_addresses_until_the_autopilot_falls_silent():
+    ap, real = _autopilot(timeout_s=2.0), _sender()
+    latch = ap.link.latch
+    assert latch.admits_address(ATTACKER, now=0.0)  # nothing latched: parse and judge it
+    ap.ingest(_hb(real), AP, at=10.0)
+    assert latch.admits_address(AP, now=11.0)
+    assert not latch.admits_address(ATTACKER, now=11.9)
+    assert ap.link.counters.dropped["foreign_address"] == 1
+    assert latch.admits_address(ATTACKER, now=12.0)  # silent for the link timeout
+
+
+def test_relatch_only_after_the_link_timeout_and_only_to_an_autopilot():
+    from companion.link.px4 import Px4Mode
+
+    ap, real, other = _autopilot(timeout_s=2.0), _sender(), _sender()
+    ap.ingest(_hb(real), AP, at=10.0)
+    ap.ingest(_lpn(real, 5000), AP, at=10.0)
+    assert ap.ingest(_hb(other, Px4Mode.HOLD), ATTACKER, at=11.5) == 0  # still latched
+    assert ap.ingest(_lpn(other, 5100), ATTACKER, at=12.5) == 0  # silent, but not a heartbeat
+    assert ap.link.peer.address == AP
+    assert ap.ingest(_hb(other, Px4Mode.HOLD), ATTACKER, at=12.5) == 1
+    assert ap.link.peer.address == ATTACKER and ap.link.counters.latches == 2
+    assert ap.ingest(_hb(real), AP, at=12.6) == 0  # the old address is now the foreign one
+    assert ap.telemetry.mode is Px4Mode.HOLD
+
+
+def test_with_signing_every_autopilot_message_must_be_signed_heartbeat_included():
+    from companion.link.px4 import Px4Mode
+
+    ap = _autopilot(key=KEY)
+    assert ap.ingest(_hb(_sender()), AP, at=1.0) == 0  # unsigned heartbeat: no latch
+    assert ap.ingest(_hb(_sender(key=bytes(32))), AP, at=1.0) == 0  # wrong key
+    assert ap.link.peer is None
+    signed = _sender(key=KEY)
+    assert ap.ingest(_hb(signed), AP, at=1.1) == 1 and ap.link.peer.address == AP
+    assert ap.ingest(_hb(_sender(), Px4Mode.HOLD), AP, at=1.2) == 0  # unsigned, right address
+    assert ap.telemetry.mode is Px4Mode.OFFBOARD
+    d = ap.link.counters.dropped
+    assert d["unsigned"] == 2 and d["bad_signature"] == 1
+
+
+def test_a_forged_signature_cannot_poison_the_replay_window():
+    """pymavlink records a stream's timestamp before checking the signature; the guard undoes
+    it, so a bogus frame stamped far in the future does not make genuine frames 'old'."""
+    ap, forger = _autopilot(key=KEY), _sender(key=bytes(32))
+    forger.signing.timestamp = 2**47
+    assert ap.ingest(_hb(forger), AP, at=1.0) == 0
+    assert ap.ingest(_hb(_sender(key=KEY)), AP, at=1.1) == 1
+
+
+def test_a_truncated_datagram_does_not_eat_the_next_one():
+    ap, real = _autopilot(), _sender()
+    frame = _hb(real)
+    assert ap.ingest(frame[:7], ATTACKER, at=1.0) == 0
+    assert ap.ingest(frame, AP, at=1.0) == 1
+
+
+def _flying(ap, real, t0_ms=10_000, at=100.0):
+    ap.ingest(_hb(real), AP, at=at)
+    for k in range(5):
+        ap.ingest(_lpn(real, t0_ms + 20 * k), AP, at=at + 0.02 * k)
+    return t0_ms + 80, at + 0.08
+
+
+def test_a_forged_clock_jump_moves_nothing():
+    ap, real = _autopilot(), _sender()
+    last_ms, at = _flying(ap, real)
+    assert ap.ingest(_lpn(real, 0xFFFFFFF0, x=50.0), AP, at=at + 0.01) == 1  # admitted, ...
+    assert ap.state.time_boot_ms == last_ms and ap.state.position[1] == 0.0  # ... no effect
+    assert ap.ingest(_lpn(real, 10, x=50.0), AP, at=at + 0.02) == 1  # backwards, no silence
+    assert ap.state.time_boot_ms == last_ms
+    d = ap.link.counters.dropped
+    assert d["time_forward"] == 1 and d["time_backward"] == 1
+    assert not ap.rebooted
+    ap.ingest(_lpn(real, last_ms + 20), AP, at=at + 0.03)
+    assert ap.state.time_boot_ms == last_ms + 20  # the real stream goes on
+
+
+def test_reordering_is_tolerated_but_never_replaces_a_newer_state():
+    ap, real = _autopilot(), _sender()
+    last_ms, at = _flying(ap, real)
+    ap.ingest(_lpn(real, last_ms - 40, x=9.0), AP, at=at + 0.01)
+    assert ap.state.time_boot_ms == last_ms and ap.link.counters.dropped["reordered"] == 1
+    att = real.attitude_encode(last_ms + 5, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0).pack(real)
+    ap.ingest(att, AP, at=at + 0.01)  # another stream stamped a little later is no jump
+    ap.ingest(_lpn(real, last_ms + 1), AP, at=at + 0.02)
+    assert ap.state.time_boot_ms == last_ms + 1
+
+
+def test_a_long_outage_continues_the_clock_but_a_backward_jump_after_silence_is_a_reboot():
+    ap, real = _autopilot(timeout_s=3.0), _sender()
+    last_ms, at = _flying(ap, real)
+    ap.ingest(_lpn(real, last_ms + 10_000), AP, at=at + 10.0)  # 10 s outage: the same clock
+    assert ap.state.time_boot_ms == last_ms + 10_000 and not ap.rebooted
+    ap.ingest(_lpn(real, 1_500), AP, at=at + 14.0)  # silent 4 s, back at 1.5 s since boot
+    assert ap.rebooted and ap.link.counters.reboots == 1
+    assert ap.state.time_boot_ms == 1_500
+
+
+def test_a_clock_rejected_for_the_link_timeout_restarts_as_a_reboot():
+    ap, real = _autopilot(timeout_s=3.0), _sender()
+    last_ms, at = _flying(ap, real)
+    ap.ingest(_lpn(real, 200), AP, at=at + 0.5)  # a quick reboot: backwards, no silence yet
+    assert not ap.rebooted and ap.state.time_boot_ms == last_ms
+    ap.ingest(_lpn(real, 3_300), AP, at=at + 3.1)
+    assert ap.rebooted and ap.state.time_boot_ms == 3_300
+
+
+def test_a_reboot_stops_the_mission_clock():
+    from companion.flight import FlightDirector
+    from companion.settings import LinkSettings
+
+    ap, real = _autopilot(timeout_s=3.0), _sender()
+    clock = MissionClock(lockstep=True, start_at_autopilot_s=5.0)
+    director = FlightDirector(ap, LinkSettings(), clock, duration_s=30.0, control_rate_hz=50.0)
+    last_ms, at = _flying(ap, real)
+    assert director.mission_time() == pytest.approx(last_ms / 1000 - 5.0)
+    ap.ingest(_lpn(real, 0xFFFFFFF0), AP, at=at + 4.0)  # after silence: a new timeline ...
+    assert ap.rebooted and director.mission_time() is None  # ... on which nothing is flown
