@@ -127,8 +127,8 @@ class SitlSection:
     signing_key: bytes | None = None
     """MAVLink 2 signing key of every vehicle at boot (from ``signing_key`` hex or
     ``signing_key_file``); None = unsigned until a SETUP_SIGNING."""
-    unsigned_allowed: tuple[str, ...] = ("HEARTBEAT", "RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
-    """Messages accepted unsigned once a key is set (PX4's list)."""
+    unsigned_allowed: tuple[str, ...] = ("RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
+    """Messages accepted unsigned once a key is set (PX4's list: HEARTBEAT is not on it)."""
     local_origin: LocalOrigin = LocalOrigin.SPAWN
     """Where each autopilot's local NED frame is anchored."""
     lockstep_timeout_s: float = 2.0

@@ -181,6 +181,8 @@ def guard_signature_check(mav: mavlink.MAVLink) -> None:
     frame with a far-future timestamp would make every genuine frame of that stream "old"
     (MAVLink's C library checks the signature first). Wraps this codec's check to restore it.
     """
+    if getattr(mav, "_signature_guarded", False):
+        return
     original = mav.check_signature
 
     def checked(msgbuf, src_system: int, src_component: int) -> bool:
@@ -196,3 +198,4 @@ def guard_signature_check(mav: mavlink.MAVLink) -> None:
         return ok
 
     mav.check_signature = checked
+    mav._signature_guarded = True

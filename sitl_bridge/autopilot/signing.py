@@ -1,8 +1,10 @@
 """MAVLink 2 signing as PX4 applies it: one key per vehicle, every link, an unsigned allow-list.
 
-With a key set, everything sent is signed and everything received must carry a valid signature,
-except the messages of the allow-list (PX4: HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION), so
-that radios and traffic receivers keep working. SETUP_SIGNING may install, change or (all-zero
+With a key set, everything sent is signed (PX4 sets MAVLINK_SIGNING_FLAG_SIGN_OUTGOING on every
+link, and MAVLink's C library then signs every MAVLink 2 frame, HEARTBEAT included) and everything
+received must carry a valid signature, except the messages of the allow-list (PX4's
+``mavlink_sign_control.cpp``: RADIO_STATUS, ADSB_VEHICLE, COLLISION; *not* HEARTBEAT), so that
+radios and traffic receivers keep working. SETUP_SIGNING may install, change or (all-zero
 key) remove the key: unsigned only while no key is set, never while armed. pymavlink does the
 cryptography; this module holds the policy.
 """
@@ -14,8 +16,11 @@ from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-PX4_UNSIGNED_ALLOWED = ("HEARTBEAT", "RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
-"""Messages PX4 accepts unsigned on a signed link."""
+from companion.link.connection import guard_signature_check
+
+PX4_UNSIGNED_ALLOWED = ("RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
+"""Messages PX4 accepts unsigned on a signed link (``unsigned_messages[]`` in PX4's
+``src/modules/mavlink/mavlink_sign_control.cpp``; HEARTBEAT is not among them)."""
 
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, MAVLink's signing epoch
 
@@ -53,6 +58,7 @@ def apply_key(mav: mavlink.MAVLink, key: bytes | None, allowed_ids: frozenset[in
         signing.sign_outgoing = False
         signing.allow_unsigned_callback = None
         return
+    guard_signature_check(mav)  # a forged frame must not poison the replay window
     signing.secret_key = bytes(key)
     signing.sign_outgoing = True
     signing.timestamp = max(signing.timestamp, signing_timestamp())

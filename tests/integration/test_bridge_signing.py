@@ -1,8 +1,9 @@
 """MAVLink 2 signing through a bridge process, as PX4 applies it.
 
 With a key set: unsigned commands get no effect and no ack, signed ones work, a wrong key is
-refused and counted, HEARTBEAT (the allow-list) still gets in unsigned, and what the bridge
-sends is signed. SETUP_SIGNING: unsigned only while no key is set, never while armed.
+refused and counted, an unsigned HEARTBEAT too (PX4's allow-list is RADIO_STATUS, ADSB_VEHICLE
+and COLLISION), and what the bridge sends is signed, HEARTBEAT included. SETUP_SIGNING: unsigned
+only while no key is set, never while armed.
 """
 
 from __future__ import annotations
@@ -47,8 +48,10 @@ def test_configured_key_refuses_unsigned_and_bad_signatures(tmp_path, bridges):
     assert not _armed(client)
     client.set_key(None)
     for _ in range(3):
-        client.heartbeat()  # allow-listed: accepted unsigned
+        client.heartbeat()  # PX4 does not allow HEARTBEAT unsigned: refused
     client.set_key(KEY)
+    for _ in range(2):
+        client.heartbeat()
     acks = client.command_acks(1, ARM, 1)
     assert acks and acks[0].result == mavlink.MAV_RESULT_ACCEPTED
     assert _armed(client)
@@ -56,8 +59,8 @@ def test_configured_key_refuses_unsigned_and_bad_signatures(tmp_path, bridges):
     proc.stop()
     counters = json.loads((tmp_path / "run" / "bridge_stats.json").read_text())["vehicles"]["L1"]
     c = counters["counters"]
-    assert c["rx_unsigned_refused"] >= 1 and c["rx_bad_signature"] >= 1
-    assert c["rx_heartbeats"] >= 3
+    assert c["rx_unsigned_refused"] >= 4 and c["rx_bad_signature"] >= 1
+    assert c["rx_heartbeats"] == 2  # the signed ones only
 
 
 def test_setup_signing_rules(tmp_path, bridges):
