@@ -13,6 +13,7 @@ from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
 from companion.link.handshake import Backoff
+from companion.link.latch import DEFAULT_LINK_TIMEOUT_S
 
 
 class StartRule(StrEnum):
@@ -109,6 +110,9 @@ class LinkSettings:
     """Largest difference between the autopilot's home altitude and the fleet origin's
     altitude (plus ``initial`` z) before the companion refuses to fly. Heights are always
     taken relative to the vehicle's own home, so a smaller mismatch changes no height."""
+    link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
+    """Autopilot silence (wall s) after which the link may latch another autopilot address and
+    its clock may restart (a reboot, which stops the mission). See docs/companion.md."""
 
 
 def handshake_backoff(settings: LinkSettings) -> tuple[Backoff, Backoff]:
@@ -157,6 +161,9 @@ def parse_link_section(config: FleetConfig, read_key: bool = True) -> LinkSettin
         signing_key=_signing_key(r, config) if read_key else _skip_key(r),
         local_frame=LocalFrameRule(
             r.string("local_frame", d.local_frame.value, choices=[x.value for x in LocalFrameRule])
+        ),
+        link_timeout_s=r.number(
+            "link_timeout_s", d.link_timeout_s, positive=True, minimum=0.5, maximum=600.0
         ),
         **_handshake_keys(r, d),
     )
