@@ -5,6 +5,7 @@ flies the same whether the broker is up, down or flapping.
 """
 
 from companion.bus.bus import Backoff, BusStats, OperatorBus
+from companion.bus.gate import CommandGate
 from companion.bus.messages import (
     MAX_COMMAND_BYTES,
     TELEMETRY_SCHEMA,
@@ -16,7 +17,8 @@ from companion.bus.messages import (
     parse_command,
     telemetry_body,
 )
-from companion.bus.settings import MqttSettings, parse_mqtt_section
+from companion.bus.settings import CommandAuth, MqttSettings, parse_mqtt_section
+from companion.bus.signing import build_command, command_tag
 
 __all__ = [
     "MAX_COMMAND_BYTES",
@@ -24,12 +26,16 @@ __all__ = [
     "Backoff",
     "BusStats",
     "Command",
+    "CommandAuth",
     "CommandError",
+    "CommandGate",
     "CommandKind",
     "MqttSettings",
     "OperatorBus",
     "TelemetryError",
     "Topics",
+    "build_command",
+    "command_tag",
     "parse_command",
     "parse_mqtt_section",
     "telemetry_body",

@@ -8,8 +8,11 @@ backoff. Nothing the caller does awaits the network:
   a keep-latest slot that the publisher task sends at most ``telemetry_hz`` times a second.
   While disconnected only the newest telemetry is kept (older ones are counted as replaced).
 - Commands arrive validated through :meth:`OperatorBus.commands` (or
-  :meth:`OperatorBus.next_command_nowait`); anything malformed gets an error ack and never
-  reaches the caller. Acks wait in a small queue (newest 64 kept) until they can be sent.
+  :meth:`OperatorBus.next_command_nowait`); anything malformed, unsigned when signatures are
+  required, stale or replayed gets an error ack and never reaches the caller
+  (:class:`companion.bus.gate.CommandGate`). The queue is bounded and drops the oldest (acked
+  as an error), so a flood leaves the newest commands, never a backlog. Acks wait in a small
+  queue (newest 64 kept) until they can be sent.
 - The retained status topic says ``online`` while connected and carries the last will
   ``offline`` if the process or its link dies; a clean exit publishes ``offline`` itself.
 """
@@ -23,11 +26,12 @@ import random
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import aiomqtt
 
+from companion.bus.gate import CommandGate
 from companion.bus.messages import (
     MAX_TELEMETRY_BYTES,
     Command,
@@ -83,13 +87,19 @@ class BusStats:
     commands_delivered: int
     """Valid commands queued for the caller."""
     commands_rejected: int
-    """Commands refused (malformed, unknown, retained, queue full)."""
+    """Commands refused (malformed, unknown, retained, unsigned, stale, replayed, dropped)."""
     acks_published: int
     """Acks handed to the broker."""
     acks_dropped: int
     """Acks lost because the backlog overflowed while disconnected."""
     last_error: str
     """Last connection or validation problem, one line ("" if none)."""
+    refused: Mapping[str, int] = field(default_factory=dict)
+    """Refused commands by reason: malformed, retained, overflow (dropped as the oldest of a
+    full queue) and the gate's (unsigned, bad_signature, unstamped, stale, future, replay,
+    replay_cache_full)."""
+    queued: int = 0
+    """Commands waiting for the caller now."""
 
 
 class OperatorBus:
@@ -116,7 +126,11 @@ class OperatorBus:
         self._formations = tuple(f.name for f in fleet.mission.formations)
         self._auto_ack = auto_ack
         self._rng = random.Random(seed)
-        self._commands: asyncio.Queue[Command] = asyncio.Queue(command_queue)
+        self._commands: deque[Command] = deque()
+        self._queue_limit = command_queue
+        self._command_ready = asyncio.Event()
+        self.gate = CommandGate(settings)
+        self._refused: dict[str, int] = {}
         self._acks: deque[bytes] = deque(maxlen=_ACK_BACKLOG)
         self._telemetry: bytes | None = None
         self._telemetry_seq = 0
@@ -179,6 +193,8 @@ class OperatorBus:
             self._acks_published,
             self._acks_dropped,
             self._last_error,
+            {**self._refused, **self.gate.refused},
+            len(self._commands),
         )
 
     # -- the caller's side (none of these wait for the network) ------------------------------
@@ -228,17 +244,21 @@ class OperatorBus:
     async def commands(self) -> AsyncIterator[Command]:
         """Valid commands, in arrival order, for as long as the bus runs."""
         while True:
-            yield await self._commands.get()
+            while not self._commands:
+                self._command_ready.clear()
+                await self._command_ready.wait()
+            yield self._commands.popleft()
 
     def next_command_nowait(self) -> Command | None:
         """The oldest waiting command, or None (for a control loop that polls)."""
-        try:
-            return self._commands.get_nowait()
-        except asyncio.QueueEmpty:
-            return None
+        return self._commands.popleft() if self._commands else None
 
     async def ack(self, command: Command, ok: bool, error: str | None = None) -> None:
         """Answer a command (when ``auto_ack`` is off, or to report a later refusal)."""
+        self.ack_nowait(command, ok, error)
+
+    def ack_nowait(self, command: Command, ok: bool, error: str | None = None) -> None:
+        """:meth:`ack` for synchronous callers (a state machine's verdict callback)."""
         self._queue_ack(ack_payload(self.vehicle_id, command.id, command.kind.value, ok, error))
 
     # -- the connection ----------------------------------------------------------------------
@@ -307,32 +327,39 @@ class OperatorBus:
         payload = message.payload
         if not isinstance(payload, bytes | bytearray):
             payload = b"" if payload is None else str(payload).encode()
+        now = time.time()
         try:
             if message.retain:
+                self._count("retained")
                 raise CommandError("retained commands are ignored (clear the retained message)")
-            command = parse_command(
-                bytes(payload),
-                formations=self._formations,
-                fleet_wide=topic == self.topics.fleet_command,
-                received_unix=time.time(),
-            )
+            try:
+                command = parse_command(
+                    bytes(payload),
+                    formations=self._formations,
+                    fleet_wide=topic == self.topics.fleet_command,
+                    received_unix=now,
+                )
+            except CommandError:
+                self._count("malformed")
+                raise
+            self.gate.admit(command, topic, now)
         except CommandError as exc:
             self._rejected += 1
             self._queue_ack(ack_payload(self.vehicle_id, exc.id, exc.command, False, str(exc)))
             return
-        try:
-            self._commands.put_nowait(command)
-        except asyncio.QueueFull:
+        if len(self._commands) >= self._queue_limit:
+            oldest = self._commands.popleft()  # the newest command matters, not a backlog
             self._rejected += 1
-            self._queue_ack(
-                ack_payload(
-                    self.vehicle_id, command.id, command.kind.value, False, "busy: queue full"
-                )
-            )
-            return
+            self._count("overflow")
+            self.ack_nowait(oldest, False, "dropped: command queue full, newer commands came")
+        self._commands.append(command)
+        self._command_ready.set()
         self._delivered += 1
         if self._auto_ack:
-            self._queue_ack(ack_payload(self.vehicle_id, command.id, command.kind.value, True))
+            self.ack_nowait(command, True)
+
+    def _count(self, reason: str) -> None:
+        self._refused[reason] = self._refused.get(reason, 0) + 1
 
     def _queue_ack(self, payload: bytes) -> None:
         if len(self._acks) == self._acks.maxlen:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
@@ -21,7 +21,12 @@ MAX_COMMAND_BYTES = 4096
 """Command payloads above this are refused unread (an operator command is tens of bytes)."""
 MAX_TELEMETRY_BYTES = 65536
 MAX_ID_CHARS = 64
+MAX_LIFETIME_S = 300.0
+"""Longest lifetime a command may ask for (a command is for now, not for later)."""
+SIG_CHARS = 64
+"""A signature is HMAC-SHA256 in lowercase hex (docs/operator-bus.md, "Signed commands")."""
 _MAX_DEPTH = 4
+_COMMON_KEYS = frozenset({"id", "command", "sent_unix", "lifetime_s", "sig"})
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,14 @@ class Command:
     """``start`` only: wall-clock instant of mission time 0 (clocks synced by NTP/GPS)."""
     at_s: float | None = None
     """``formation`` only: mission time at which the switch begins (None = now)."""
+    sent_unix: float | None = None
+    """Fleet-time stamp: wall-clock instant the operator issued it (None = unstamped)."""
+    lifetime_s: float | None = None
+    """How long after ``sent_unix`` it may still act (None = the ``[mqtt]`` default)."""
+    sig: bytes | None = field(default=None, repr=False)
+    """HMAC-SHA256 tag the operator attached (None = unsigned)."""
+    canonical: bytes = field(default=b"", repr=False)
+    """The signed form: every key but ``sig``, as :func:`canonical_body` encodes them."""
 
 
 class CommandError(ValueError):
@@ -95,23 +108,17 @@ class CommandError(ValueError):
 
 
 def parse_command(
-    payload: bytes, *, formations: Collection[str], fleet_wide: bool, received_unix: float
+    payload: bytes | str,
+    *,
+    formations: Collection[str] = (),
+    fleet_wide: bool = False,
+    received_unix: float = 0.0,
 ) -> Command:
-    """Payload -> :class:`Command`, or :class:`CommandError` saying in one line what is wrong."""
-    if len(payload) > MAX_COMMAND_BYTES:
-        raise CommandError(f"oversize: {len(payload)} bytes (limit {MAX_COMMAND_BYTES})")
-    try:
-        text = payload.decode("utf-8")
-    except UnicodeDecodeError:
-        raise CommandError("not UTF-8 text") from None
-    try:
-        data = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_no_duplicates)
-    except RecursionError:
-        raise CommandError("not JSON: nested too deeply") from None
-    except ValueError as exc:
-        raise CommandError(f"not JSON: {_one_line(exc)}") from None
-    if not isinstance(data, dict):
-        raise CommandError(f"expected a JSON object, got {_json_kind(data)}")
+    """Payload -> :class:`Command`, or :class:`CommandError` saying in one line what is wrong.
+
+    Pure (no clock, no I/O): only the shape is checked here; freshness, replays and the
+    signature are the bus's :class:`companion.bus.gate.CommandGate`'s business."""
+    data = _json_object(payload)
     cid = data.get("id")
     if "id" in data and not _valid_id(cid):
         raise CommandError(
@@ -128,7 +135,7 @@ def parse_command(
     except ValueError:
         known = ", ".join(k.value for k in CommandKind)
         raise CommandError(f"command: unknown {name[:32]!r} ({known})", cid, echo) from None
-    allowed = {"id", "command"} | {
+    allowed = _COMMON_KEYS | {
         CommandKind.FORMATION: {"formation", "at_s"},
         CommandKind.START: {"at_unix"},
     }.get(kind, set())
@@ -149,11 +156,71 @@ def parse_command(
         data, "at_unix", cid, echo, lo=received_unix - 60.0, hi=received_unix + 86_400.0
     )
     at_s = _optional_time(data, "at_s", cid, echo, lo=0.0, hi=1e7)
-    return Command(kind, cid, formation, fleet_wide, received_unix, at_unix, at_s)
+    sent_unix = _optional_time(data, "sent_unix", cid, echo, lo=0.0, hi=1e11)
+    lifetime_s = _optional_time(data, "lifetime_s", cid, echo, lo=0.0, hi=MAX_LIFETIME_S)
+    if lifetime_s is not None and lifetime_s <= 0.0:
+        raise CommandError(f"lifetime_s: must be > 0, got {lifetime_s:g}", cid, echo)
+    sig = _signature(data, cid, echo)
+    body = {k: v for k, v in data.items() if k != "sig"}
+    return Command(
+        kind,
+        cid,
+        formation,
+        fleet_wide,
+        received_unix,
+        at_unix,
+        at_s,
+        sent_unix,
+        lifetime_s,
+        sig,
+        canonical_body(body),
+    )
+
+
+def canonical_body(body: Mapping[str, Any]) -> bytes:
+    """The one byte string a command's signature covers: its keys but ``sig``, sorted, as
+    compact ASCII JSON (numbers as Python writes the parsed values: ints as ints, floats in
+    their shortest round-trip form), so that signer and verifier agree on what they hash."""
+    return json.dumps(
+        body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
+    ).encode("ascii")
+
+
+def _json_object(payload: bytes | str) -> dict[str, Any]:
+    if isinstance(payload, str):
+        payload = payload.encode("utf-8", "surrogatepass")
+    if len(payload) > MAX_COMMAND_BYTES:
+        raise CommandError(f"oversize: {len(payload)} bytes (limit {MAX_COMMAND_BYTES})")
+    try:
+        text = bytes(payload).decode("utf-8")
+    except UnicodeDecodeError:
+        raise CommandError("not UTF-8 text") from None
+    try:
+        data = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_no_duplicates)
+    except RecursionError:
+        raise CommandError("not JSON: nested too deeply") from None
+    except ValueError as exc:
+        raise CommandError(f"not JSON: {_one_line(exc)}") from None
+    if not isinstance(data, dict):
+        raise CommandError(f"expected a JSON object, got {_json_kind(data)}")
+    return data
+
+
+def _signature(data, cid, echo) -> bytes | None:
+    if "sig" not in data:
+        return None
+    value = data["sig"]
+    if (
+        not isinstance(value, str)
+        or len(value) != SIG_CHARS
+        or value.strip("0123456789abcdef") != ""
+    ):
+        raise CommandError(f"sig: expected {SIG_CHARS} lowercase hex digits", cid, echo)
+    return bytes.fromhex(value)
 
 
 def _optional_time(data, key, cid, echo, *, lo: float, hi: float) -> float | None:
-    """A finite number within [lo, hi] (a start a day ahead at most, not in the past)."""
+    """A finite number within [lo, hi] (e.g. a start a day ahead at most, not in the past)."""
     if key not in data:
         return None
     value = data[key]

@@ -10,12 +10,24 @@ from __future__ import annotations
 import stat
 import string
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from urllib.parse import urlsplit
 
 from companion.config import FleetConfig, TableReader
 
 DEFAULT_CLIENT_ID = "quadfleet-{fleet}-{vehicle}"
+_MIN_KEY, _MAX_KEY = 16, 64
+
+
+class CommandAuth(StrEnum):
+    """What an operator command must carry besides a valid shape."""
+
+    NONE = "none"
+    """Nothing: the broker's ACL alone decides who may command (docs/operator-bus.md)."""
+    HMAC = "hmac"
+    """An HMAC-SHA256 tag with the fleet's command key; unsigned or badly signed ones are
+    refused with an error ack."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +62,18 @@ class MqttSettings:
     """First reconnect delay; doubles per failed attempt (with jitter) up to the maximum."""
     reconnect_max_s: float = 30.0
     """Cap of the reconnect delay."""
+    require_stamp: bool = True
+    """Refuse commands without a ``sent_unix`` fleet-time stamp (``fleet command`` stamps)."""
+    command_lifetime_s: float = 5.0
+    """Lifetime of a stamped command that names none; an unstamped one (allowed only with
+    ``require_stamp = false``) is remembered this long against replays of its id."""
+    clock_tolerance_s: float = 1.0
+    """How far in the future a stamp may be (clock offset between operator and vehicle)."""
+    command_auth: CommandAuth = CommandAuth.NONE
+    """``hmac``: every command must be signed with ``command_key``."""
+    command_key: bytes | None = field(default=None, repr=False)
+    """HMAC-SHA256 key of operator commands (``command_key``/``command_key_file`` or the
+    ``[mesh]`` key); None unless ``command_auth = "hmac"``. Never printed."""
 
     def client_identifier(self, fleet: str, vehicle: str) -> str:
         return self.client_id.format(fleet=fleet, vehicle=vehicle)
@@ -89,6 +113,7 @@ def parse_mqtt_section(config: FleetConfig) -> MqttSettings | None:
     hi = r.number("reconnect_max_s", d.reconnect_max_s, positive=True, maximum=3600.0)
     if hi < lo:
         r.fail("reconnect_max_s", f"must be >= reconnect_min_s ({lo:g}), got {hi:g}")
+    commands = _command_rules(r, config, base, d)
     r.done()
     return MqttSettings(
         host=host,
@@ -105,7 +130,76 @@ def parse_mqtt_section(config: FleetConfig) -> MqttSettings | None:
         client_id=client_id,
         reconnect_min_s=lo,
         reconnect_max_s=hi,
+        **commands,
     )
+
+
+def _command_rules(r: TableReader, config: FleetConfig, base: Path | None, d) -> dict:
+    """Stamp, lifetime and signature rules of operator commands."""
+    from companion.bus.messages import MAX_LIFETIME_S
+
+    auth = CommandAuth(r.string("command_auth", "none", choices=[a.value for a in CommandAuth]))
+    require = r.boolean("require_stamp", True)
+    if auth is CommandAuth.HMAC and not require:
+        r.fail("require_stamp", "signed commands must be stamped (a signature alone replays)")
+    lifetime = r.number(
+        "command_lifetime_s", d.command_lifetime_s, positive=True, maximum=MAX_LIFETIME_S
+    )
+    tolerance = r.number("clock_tolerance_s", d.clock_tolerance_s, non_negative=True, maximum=60.0)
+    key = _command_key(r, config, base)
+    if auth is CommandAuth.NONE:
+        key = None
+    elif key is None:
+        r.fail(
+            "command_auth",
+            'command_auth = "hmac" needs command_key, command_key_file or a [mesh] key',
+        )
+    return {
+        "require_stamp": require,
+        "command_lifetime_s": lifetime,
+        "clock_tolerance_s": tolerance,
+        "command_auth": auth,
+        "command_key": key,
+    }
+
+
+def _command_key(r: TableReader, config: FleetConfig, base: Path | None) -> bytes | None:
+    """``command_key`` (hex), ``command_key_file`` (hex or 32 raw bytes), else a configured
+    ``[mesh]`` key (never the public development key)."""
+    if r.has("command_key") and r.has("command_key_file"):
+        r.fail("command_key_file", "set command_key or command_key_file, not both")
+    if r.has("command_key"):
+        key = _hex(r.string("command_key").strip())
+        if key is None:
+            r.fail("command_key", f"expected {2 * _MIN_KEY}-{2 * _MAX_KEY} hex digits")
+        return key
+    path = _path(r, "command_key_file", base, secret=True)
+    if path is not None:
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            r.fail("command_key_file", f"cannot read {path} ({exc.strerror or exc})")
+        key = _hex(data.decode("ascii", "replace").strip())
+        if key is None and len(data) == 32:
+            key = data
+        if key is None:
+            r.fail("command_key_file", f"{path} holds neither hex digits nor 32 raw bytes")
+        return key
+    if "mesh" not in config.subsystem_tables:
+        return None
+    from companion.mesh.settings import parse_mesh_section
+
+    mesh = parse_mesh_section(config)
+    return None if mesh.key_is_default else mesh.key
+
+
+def _hex(text: str) -> bytes | None:
+    if len(text) % 2 or not _MIN_KEY * 2 <= len(text) <= _MAX_KEY * 2:
+        return None
+    try:
+        return bytes.fromhex(text)
+    except ValueError:
+        return None
 
 
 def _url(r: TableReader, url: str) -> tuple[str, int, bool]:

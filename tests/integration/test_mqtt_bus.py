@@ -143,6 +143,11 @@ async def watching(broker: Mosquitto, topic: str = "quadfleet/#", **kw) -> Async
             await asyncio.gather(task, return_exceptions=True)
 
 
+def stamp(payload: bytes) -> bytes:
+    """A hand-written command with the fleet-time stamp the bus requires by default."""
+    return json.dumps({**json.loads(payload), "sent_unix": time.time()}).encode()
+
+
 async def until(predicate, timeout: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -273,13 +278,14 @@ async def test_land_command_arrives_typed_and_is_acked(tmp_path, broker) -> None
         assert await until(lambda: bus.connected)
         await w.next("quadfleet/bus/F1/status")  # subscribed by now
         commands = bus.commands()
-        await w.publish("quadfleet/bus/F1/command", b'{"command": "land", "id": "r1"}')
+        await w.publish("quadfleet/bus/F1/command", stamp(b'{"command": "land", "id": "r1"}'))
         cmd = await asyncio.wait_for(anext(commands), 10)
         assert (cmd.kind, cmd.id, cmd.fleet_wide) == (CommandKind.LAND, "r1", False)
         ack = await w.next("quadfleet/bus/F1/ack")
         assert ack == {"vehicle": "F1", "id": "r1", "command": "land", "ok": True, "error": None}
         await w.publish(
-            "quadfleet/bus/command", b'{"command": "formation", "formation": "wide", "id": 7}'
+            "quadfleet/bus/command",
+            stamp(b'{"command": "formation", "formation": "wide", "id": 7}'),
         )
         cmd = await asyncio.wait_for(anext(commands), 10)
         assert (cmd.kind, cmd.formation, cmd.fleet_wide, cmd.id) == (
@@ -296,7 +302,7 @@ async def test_the_app_can_ack_with_its_own_verdict(tmp_path, broker) -> None:
     async with watching(broker) as w, bus_for(path, "F1", auto_ack=False) as bus:
         assert await until(lambda: bus.connected)
         await w.next("quadfleet/bus/F1/status")
-        await w.publish("quadfleet/bus/F1/command", b'{"command": "start", "id": "s"}')
+        await w.publish("quadfleet/bus/F1/command", stamp(b'{"command": "start", "id": "s"}'))
         cmd = await asyncio.wait_for(anext(bus.commands()), 10)
         await bus.ack(cmd, False, "not armed: preflight check failed")
         ack = await w.next("quadfleet/bus/F1/ack")
@@ -325,7 +331,7 @@ async def test_malformed_commands_get_error_acks_and_deliver_nothing(tmp_path, b
         await w.next("quadfleet/bus/F1/status")
         for payload in MALFORMED:
             await w.publish("quadfleet/bus/F1/command", payload)
-        await w.publish("quadfleet/bus/command", b'{"command": "hold", "id": "sentinel"}')
+        await w.publish("quadfleet/bus/command", stamp(b'{"command": "hold", "id": "sentinel"}'))
         cmd = await asyncio.wait_for(anext(bus.commands()), 10)
         assert cmd.id == "sentinel"  # nothing malformed got through before it
         assert bus.next_command_nowait() is None
@@ -397,7 +403,9 @@ async def test_broker_restart_reconnects_and_the_caller_never_blocks(tmp_path, b
                 assert body["mode"] == "formation"
                 status = await w.next("quadfleet/bus/F1/status")  # republished (no persistence)
                 assert status["status"] == "online"
-                await w.publish("quadfleet/bus/F1/command", b'{"command": "land", "id": "z"}')
+                await w.publish(
+                    "quadfleet/bus/F1/command", stamp(b'{"command": "land", "id": "z"}')
+                )
                 cmd = await asyncio.wait_for(anext(bus.commands()), 10)
                 assert cmd.kind is CommandKind.LAND
             assert bus.stats().connects == 2

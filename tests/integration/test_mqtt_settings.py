@@ -103,7 +103,64 @@ BAD = [
         "mqtt.reconnect_max_s: must be >= reconnect_min_s (5), got 1",
     ),
     ({"url": "mqtt://h", "tls": True}, "mqtt.tls: unknown key"),
+    ({"url": "mqtt://h", "command_auth": "rsa"}, "mqtt.command_auth: must be one of 'none'"),
+    (
+        {"url": "mqtt://h", "command_auth": "hmac"},
+        'mqtt.command_auth: command_auth = "hmac" needs command_key',
+    ),
+    (
+        {"url": "mqtt://h", "command_auth": "hmac", "command_key": "ab" * 16, "require_stamp": 0},
+        "mqtt.require_stamp: expected true or false",
+    ),
+    (
+        {
+            "url": "mqtt://h",
+            "command_auth": "hmac",
+            "command_key": "ab" * 16,
+            "require_stamp": False,
+        },
+        "mqtt.require_stamp: signed commands must be stamped",
+    ),
+    ({"url": "mqtt://h", "command_key": "abc"}, "mqtt.command_key: expected 32-128 hex digits"),
+    ({"url": "mqtt://h", "command_lifetime_s": 0}, "mqtt.command_lifetime_s: must be > 0"),
+    ({"url": "mqtt://h", "command_lifetime_s": 301}, "mqtt.command_lifetime_s: must be <= 300"),
+    ({"url": "mqtt://h", "clock_tolerance_s": -1}, "mqtt.clock_tolerance_s: must be >= 0"),
 ]
+
+
+def test_command_rules_default_to_stamped_unsigned_commands() -> None:
+    s = parse_mqtt_section(_config({"url": "mqtt://h"}))
+    assert s.require_stamp and s.command_auth == "none" and s.command_key is None
+    assert (s.command_lifetime_s, s.clock_tolerance_s) == (5.0, 1.0)
+
+
+def test_command_key_from_the_table_a_file_or_the_mesh(tmp_path) -> None:
+    s = parse_mqtt_section(
+        _config({"url": "mqtt://h", "command_auth": "hmac", "command_key": "0f" * 20})
+    )
+    assert s.command_key == bytes([15]) * 20 and "0f0f" not in repr(s)
+    _secret(tmp_path, "k.hex", "ab" * 32 + "\n")
+    s = parse_mqtt_section(
+        _config(
+            {"url": "mqtt://h", "command_auth": "hmac", "command_key_file": "k.hex"},
+            source=tmp_path / "fleet.toml",
+        )
+    )
+    assert s.command_key == bytes([0xAB]) * 32
+    loose = _secret(tmp_path, "loose.hex", "ab" * 32, 0o644)
+    with pytest.raises(ConfigError, match=r"^mqtt\.command_key_file: .* accessible to every"):
+        parse_mqtt_section(
+            _config({"url": "mqtt://h", "command_auth": "hmac", "command_key_file": str(loose)})
+        )
+    data = minimal_fleet()
+    data["mesh"] = {"key": "cd" * 32}
+    data["mqtt"] = {"url": "mqtt://h", "command_auth": "hmac"}
+    assert parse_mqtt_section(parse_fleet_config(data)).command_key == bytes([0xCD]) * 32
+    data["mesh"] = {}  # the public development key is no key for commands
+    with pytest.raises(ConfigError, match="needs command_key"):
+        parse_mqtt_section(parse_fleet_config(data))
+    data["mqtt"] = {"url": "mqtt://h", "command_key": "ab" * 16}  # auth off: no key kept
+    assert parse_mqtt_section(parse_fleet_config(data)).command_key is None
 
 
 @pytest.mark.parametrize(("mqtt", "message"), BAD)
