@@ -142,14 +142,11 @@ class Companion:
             mqtt = parse_mqtt_section(config)
             bus = None
             if mqtt is not None:
-                bus = await stack.enter_async_context(OperatorBus(mqtt, config, vehicle.id))
-            self.autopilot, self.director, self.loop, self.mesh, self.bus = (
-                ap,
-                director,
-                loop,
-                mesh,
-                bus,
-            )
+                bus = await stack.enter_async_context(
+                    OperatorBus(mqtt, config, vehicle.id, auto_ack=False)
+                )
+            self.autopilot, self.director, self.loop = ap, director, loop
+            self.mesh, self.bus = mesh, bus
             result = await self._supervise(mission, policy)
             if mesh is not None and recorder is not None:
                 write_mesh_stats(mesh, recorder)
@@ -314,6 +311,9 @@ class Companion:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
             errors += [f"mesh: {vid} lost" for vid in lost]
+        s = self.bus.stats()
+        pending = self.director.operator_pending
+        out["bus"] = {"queued": s.queued, "pending": pending, "refused": dict(s.refused)}
         if loop.stats.non_finite_commands:
             errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
         out["errors"] = errors
@@ -321,26 +321,29 @@ class Companion:
 
     async def _commands(self, mission, policy) -> None:
         async for command in self.bus.commands():
-            await self._apply(command, mission, policy)
+            self._apply(command, mission, policy)
 
-    async def _apply(self, command: Command, mission, policy) -> None:
+    def _apply(self, command: Command, mission, policy) -> None:
+        """To the director without waiting; its verdict (done/refused/superseded) is the ack."""
         director = self.director
-        log.info("operator: %s", command.kind.value)
-        if command.kind is CommandKind.START:
-            if policy is not None:
+        log.info("operator: %s %s", command.kind.value, command.id)
+
+        def reply(ok: bool, error: str | None) -> None:
+            if ok and command.kind is CommandKind.START and policy is not None:
                 policy.reset()
-            if director.phase is FlightPhase.HOLDING:
-                director.request("resume")
-            else:
-                director.request_start(command.at_unix)
+            self.bus.ack_nowait(command, ok, error)
+
+        if command.kind is CommandKind.START:
+            director.request_start(command.at_unix, reply)
         elif command.kind is CommandKind.HOLD:
-            director.request(AutopilotAction.HOLD)
+            director.request(AutopilotAction.HOLD, reply)
         elif command.kind is CommandKind.LAND:
-            director.request(AutopilotAction.LAND)
+            director.request(AutopilotAction.LAND, reply)
         elif command.kind is CommandKind.FORMATION:
             now = max(director.mission_time() or 0.0, 0.0)
             at = now if command.at_s is None else max(command.at_s, now)
             mission.formation.switch_to(command.formation, at)
+            reply(True, None)
 
 
 SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback")

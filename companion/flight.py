@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Callable
 from enum import StrEnum
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -43,6 +44,17 @@ class FlightPhase(StrEnum):
     DONE = "done"
 
 
+Reply = Callable[[bool, "str | None"], None]
+"""An operator request's verdict: ``reply(ok, error)``, called once (the bus acks with it)."""
+
+
+def _no_reply(ok: bool, error: str | None) -> None:
+    del ok, error
+
+
+_BEFORE_FLIGHT = frozenset({"connecting", "preflight", "waiting_start", "arming"})
+
+
 class FlightError(RuntimeError):
     """The sequence cannot go on (one line, for the operator)."""
 
@@ -73,7 +85,8 @@ class FlightDirector:
         self.phase = FlightPhase.CONNECTING
         self.events: asyncio.Queue[str] = asyncio.Queue()
         self._start_request = asyncio.Event()
-        self._operator: asyncio.Queue[AutopilotAction | str] = asyncio.Queue()
+        self._pending: tuple[AutopilotAction | str, Reply] | None = None
+        """The one operator request waiting for the flight loop (newest wins: no backlog)."""
         self.setup_done = asyncio.Event()
         """Streams and parameters are set: the control loop may start answering lockstep ticks
         (until then the bridge's clock waits, so setup lands on the same tick in every run)."""
@@ -90,14 +103,57 @@ class FlightDirector:
 
     # -- operator requests (MQTT, signals) ------------------------------------------------
 
-    def request_start(self, at_unix: float | None = None) -> None:
+    def request_start(self, at_unix: float | None = None, reply: Reply = _no_reply) -> None:
+        """Start the mission (before flight) or resume it after a hold (see :meth:`request`)."""
+        if self.phase.value not in _BEFORE_FLIGHT:
+            self.request("start", reply)
+            return
         if at_unix is not None and self.settings.start is StartRule.COMMAND:
             self.clock.start_at_unix = at_unix
         self._start_request.set()
+        reply(True, None)
 
-    def request(self, action: AutopilotAction | str) -> None:
-        """``hold`` / ``land`` from the operator or a shutdown; ``resume`` after a hold."""
-        self._operator.put_nowait(action)
+    def request(self, action: AutopilotAction | str, reply: Reply = _no_reply) -> None:
+        """``hold`` / ``land`` / ``start`` (= ``resume``) in flight, from the operator or the
+        degradation policy. Refused at once when the phase forbids it (a completed mission is
+        never resumed); otherwise it replaces the request still waiting, whose reply says it
+        was superseded, so a flood of commands leaves one request, never a backlog. A waiting
+        ``land`` is never replaced by anything but a ``land``."""
+        refusal = self._refusal(action)
+        if refusal is None and self._pending is not None:
+            waiting, waiting_reply = self._pending
+            if waiting is AutopilotAction.LAND and action is not AutopilotAction.LAND:
+                refusal = "refused: a land is waiting to be carried out"
+            else:
+                waiting_reply(False, f"superseded by a newer {_name(action)}")
+        if refusal is not None:
+            reply(False, refusal)
+            return
+        self._pending = (action, reply)
+
+    @property
+    def operator_pending(self) -> bool:
+        """An operator request waits for the flight loop (for telemetry)."""
+        return self._pending is not None
+
+    def _refusal(self, action: AutopilotAction | str) -> str | None:
+        """Why ``action`` cannot be carried out now (None: it can)."""
+        phase, name = self.phase, _name(action)
+        if phase is FlightPhase.DONE:
+            return f"{name} refused: the flight is over"
+        if phase is FlightPhase.AUTOPILOT:
+            return f"{name} refused: the autopilot has the vehicle ({self.ap.telemetry.mode.name})"
+        if name == "start":
+            if phase is FlightPhase.LANDING:
+                return "start refused: the vehicle is landing"
+            if (self.mission_time() or -1.0) >= self.duration_s:
+                return "start refused: the mission is complete"
+            return None
+        if phase.value in _BEFORE_FLIGHT:
+            return f"{name} refused: not flying yet ({phase.value})"
+        if phase is FlightPhase.LANDING and action is not AutopilotAction.LAND:
+            return f"{name} refused: the vehicle is landing"
+        return None
 
     # -- the sequence ---------------------------------------------------------------------
 
@@ -118,7 +174,12 @@ class FlightDirector:
                 self.settings.arm_lead_s,
             )
         self._enter(FlightPhase.FLYING, f"mission time {started:.2f}")
-        return await self._fly()
+        try:
+            return await self._fly()
+        finally:
+            if self._pending is not None:
+                self._pending[1](False, "refused: the flight is over")
+                self._pending = None
 
     async def _preflight(self) -> None:
         if self.ap.telemetry.armed:
@@ -226,12 +287,9 @@ class FlightDirector:
             ):
                 self._enter(FlightPhase.DONE, "landed and disarmed")
                 return self.phase
-            try:
-                action = self._operator.get_nowait()
-            except asyncio.QueueEmpty:
-                action = None
-            if action is not None:
-                await self._operator_action(action)
+            if self._pending is not None:
+                (action, reply), self._pending = self._pending, None
+                await self._operator_action(action, reply)
             await self.pacer.pause()
 
     async def _left_offboard(self) -> bool:
@@ -241,13 +299,26 @@ class FlightDirector:
             await self.pacer.pause()
         return self.ap.telemetry.mode is not Px4Mode.OFFBOARD
 
-    async def _operator_action(self, action) -> None:
-        if action == "resume":
-            if self.phase is FlightPhase.HOLDING and await self.ap.set_mode(Px4Mode.OFFBOARD):
-                self._enter(FlightPhase.FLYING, "resumed by operator")
+    async def _operator_action(self, action: AutopilotAction | str, reply: Reply) -> None:
+        refusal = self._refusal(action)  # again: the phase may have changed while it waited
+        if refusal is not None:
+            reply(False, refusal)
             return
-        if isinstance(action, AutopilotAction):
+        if _name(action) == "start":
+            if self.phase is not FlightPhase.HOLDING:
+                reply(True, None)  # flying already
+            elif await self.ap.set_mode(Px4Mode.OFFBOARD):
+                self._enter(FlightPhase.FLYING, "resumed by operator")
+                reply(True, None)
+            else:
+                reply(False, f"autopilot refused OFFBOARD (mode {self.ap.telemetry.mode.name})")
+            return
+        wanted = FlightPhase.LANDING if action is AutopilotAction.LAND else FlightPhase.HOLDING
+        if self.phase is not wanted:
             await self._hand_over(action, "operator")
+        mode = PX4_MODE_OF[action]
+        ok = self.ap.telemetry.mode is mode
+        reply(ok, None if ok else f"autopilot refused {mode.name}")
 
     async def _hand_over(self, action: AutopilotAction, why: str) -> None:
         mode = PX4_MODE_OF[action]
@@ -265,3 +336,9 @@ class FlightDirector:
     async def _until(self, predicate) -> None:
         while not predicate():
             await self.pacer.pause()
+
+
+def _name(action: AutopilotAction | str) -> str:
+    """``start`` for both ``start`` and ``resume``; the action's value otherwise."""
+    text = action.value if isinstance(action, AutopilotAction) else str(action)
+    return "start" if text == "resume" else text

@@ -276,6 +276,7 @@ TELEMETRY_SCHEMA: Mapping[str, int] = {
     "link": _OBJECT,  # autopilot link health (free-form, JSON scalars/lists/objects)
     "mesh": _OBJECT,  # mesh health (alive / lost / drops / latency)
     "loop": _OBJECT,  # control-loop timing (deadline misses, latency)
+    "bus": _OBJECT,  # operator commands: queued, pending, refused by reason
     "extra": _OBJECT,  # anything else
 }
 TELEMETRY_REQUIRED = ("t", "mode")

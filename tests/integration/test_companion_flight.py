@@ -561,7 +561,8 @@ def script_loss(f: Flight, ctx: dict) -> None:
 def script_land(f: Flight, _ctx: dict) -> None:
     f.notes["land_t"] = f.wait_mission(LAND_AT)
     f.notes["land_wall"] = time.time()
-    f.observer.publish(topic("F1", "command"), b'{"command": "land", "id": "op-land-F1"}')
+    land = {"command": "land", "id": "op-land-F1", "sent_unix": time.time()}
+    f.observer.publish(topic("F1", "command"), json.dumps(land).encode())
     ack = f.observer.wait(lambda m: m.topic == topic("F1", "ack"), 30)
     f.notes["land_ack_after_s"] = None if ack is None else ack.wall - f.notes["land_wall"]
 
