@@ -56,6 +56,10 @@ def _parser() -> argparse.ArgumentParser:
 
     sitl_cli.add_parser(sub)
 
+    from sitl_bridge.fleet import command
+
+    command.add_parser(sub)
+
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
     n.add_argument("--leaders", type=int, required=True)
     n.add_argument("--followers", type=int, required=True)
@@ -234,6 +238,12 @@ def _sitl(args) -> int:
     return sitl_cli.run(args)
 
 
+def _command(args) -> int:
+    from sitl_bridge.fleet import command
+
+    return command.run(args)
+
+
 _COMMANDS = {
     "check": _check,
     "sim": _sim,
@@ -241,6 +251,7 @@ _COMMANDS = {
     "sweep": _sweep,
     "sitl": _sitl,
     "new": _new,
+    "command": _command,
 }
 
 if __name__ == "__main__":

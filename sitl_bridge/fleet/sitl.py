@@ -49,7 +49,14 @@ class SitlError(Exception):
     """The run cannot go on (the bridge did not start): one line for the user, exit 3."""
 
 
-_PATH_KEYS = {"key_file", "password_file", "ca_file", "cert_file", "signing_key_file"}
+_PATH_KEYS = {
+    "key_file",
+    "password_file",
+    "ca_file",
+    "cert_file",
+    "signing_key_file",
+    "command_key_file",
+}
 
 
 @dataclass(frozen=True)
