@@ -275,7 +275,7 @@ class OperatorBus:
         return aiomqtt.Client(
             s.host,
             s.port,
-            username=s.username,
+            username=s.user_name(self.fleet_name, self.vehicle_id),
             password=s.password,
             identifier=self.client_id,
             will=aiomqtt.Will(

@@ -41,7 +41,8 @@ class MqttSettings:
     tls: bool
     """``mqtts://``: TLS, verifying the broker's certificate (``ca_file`` or the system CAs)."""
     username: str | None = None
-    """Broker user name."""
+    """Broker user name; a template like ``client_id`` (``"{vehicle}"``: each drone logs in as
+    itself, which is what the ACL in ``deploy/mosquitto.acl`` expects)."""
     password: str | None = field(default=None, repr=False)
     """Broker password (``password`` or the first line of ``password_file``). Never printed."""
     ca_file: Path | None = None
@@ -78,6 +79,9 @@ class MqttSettings:
     def client_identifier(self, fleet: str, vehicle: str) -> str:
         return self.client_id.format(fleet=fleet, vehicle=vehicle)
 
+    def user_name(self, fleet: str, vehicle: str) -> str | None:
+        return None if self.username is None else self.username.format(fleet=fleet, vehicle=vehicle)
+
 
 def parse_mqtt_section(config: FleetConfig) -> MqttSettings | None:
     """Validate ``[mqtt]``; None when absent or disabled. One-line :class:`ConfigError`."""
@@ -91,6 +95,8 @@ def parse_mqtt_section(config: FleetConfig) -> MqttSettings | None:
     url = r.string("url")
     host, port, tls = _url(r, url)
     username = r.string("username", None)
+    if username is not None:
+        _check_template(r, username, "username", need_vehicle=False)
     password = _password(r, base)
     if password is not None and username is None:
         r.fail("password", "a password needs a username")
@@ -108,7 +114,7 @@ def parse_mqtt_section(config: FleetConfig) -> MqttSettings | None:
     qos = r.integer("qos", d.qos, minimum=0, maximum=2)
     keepalive = r.integer("keepalive_s", d.keepalive_s, minimum=2, maximum=3600)
     client_id = r.string("client_id", d.client_id)
-    _check_template(r, client_id)
+    _check_template(r, client_id, "client_id")
     lo = r.number("reconnect_min_s", d.reconnect_min_s, positive=True, maximum=60.0)
     hi = r.number("reconnect_max_s", d.reconnect_max_s, positive=True, maximum=3600.0)
     if hi < lo:
@@ -256,18 +262,16 @@ def _path(r: TableReader, name: str, base: Path | None, *, secret: bool = False)
     return path
 
 
-def _check_template(r: TableReader, template: str) -> None:
+def _check_template(r: TableReader, template: str, key: str, need_vehicle: bool = True) -> None:
     try:
         fields = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
     except ValueError as exc:
-        r.fail("client_id", f"bad template {template!r} ({exc})")
+        r.fail(key, f"bad template {template!r} ({exc})")
     unknown = fields - {"fleet", "vehicle"}
     if unknown:
         r.fail(
-            "client_id",
+            key,
             f"unknown placeholder {{{sorted(unknown)[0]}}} (use {{fleet}}, {{vehicle}})",
         )
-    if "vehicle" not in fields:
-        r.fail(
-            "client_id", "must contain {vehicle}: two vehicles with one id would evict each other"
-        )
+    if need_vehicle and "vehicle" not in fields:
+        r.fail(key, "must contain {vehicle}: two vehicles with one id would evict each other")

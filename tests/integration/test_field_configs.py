@@ -5,6 +5,7 @@ import shutil
 
 import pytest
 
+from companion.bus import CommandAuth, parse_mqtt_section
 from companion.config import load_fleet_config
 from companion.settings import LocalFrameRule, StartRule, parse_link_section
 from tests.conftest import REPO, run_fleet
@@ -18,7 +19,7 @@ def _install(tmp_path, source):
     shutil.copy(source, target)
     keys = tmp_path / "keys"
     keys.mkdir()
-    for name in ("mesh.key", "mavlink.key"):
+    for name in ("mesh.key", "mavlink.key", "command.key"):
         (keys / name).write_text(secrets.token_hex(32))
     (keys / "mqtt.password").write_text("not-a-real-password\n")
     (keys / "ground-ca.pem").write_text("")
@@ -45,6 +46,9 @@ def test_field_config_is_set_up_for_real_drones(tmp_path):
     assert link.signing_key is not None and len(link.signing_key) == 32
     assert {v.mavlink_url.split(":")[0] for v in config.vehicles} <= {"serial", "udpin"}
     assert all(not v.mesh_address[0].startswith("127.") for v in config.vehicles)
+    mqtt = parse_mqtt_section(config)
+    assert mqtt.command_auth is CommandAuth.HMAC and len(mqtt.command_key) == 32
+    assert mqtt.require_stamp and mqtt.user_name("field", "F1") == "F1"
 
 
 def test_field_config_refuses_a_world_readable_key(tmp_path):
