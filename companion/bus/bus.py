@@ -12,7 +12,7 @@ backoff. Nothing the caller does awaits the network:
   required, stale or replayed gets an error ack and never reaches the caller
   (:class:`companion.bus.gate.CommandGate`). The queue is bounded and drops the oldest (acked
   as an error), so a flood leaves the newest commands, never a backlog. Acks wait in a small
-  queue (newest 64 kept) until they can be sent.
+  queue (newest 2048 kept) until they can be sent, interleaved with telemetry.
 - The retained status topic says ``online`` while connected and carries the last will
   ``offline`` if the process or its link dies; a clean exit publishes ``offline`` itself.
 """
@@ -49,7 +49,10 @@ from companion.config import FleetConfig
 
 log = logging.getLogger(__name__)
 
-_ACK_BACKLOG = 64
+_ACK_BACKLOG = 2048
+"""Acks kept while they cannot be sent (newest kept): a 1,000-command flood is answered."""
+_ACKS_PER_ROUND = 32
+"""Acks sent before telemetry gets its turn, so a flood of commands cannot starve it."""
 _STABLE_S = 10.0  # a connection that lasted this long resets the backoff
 _CLOSE_TIMEOUT_S = 2.0
 
@@ -115,7 +118,7 @@ class OperatorBus:
         command_queue: int = 16,
         seed: int | None = None,
     ) -> None:
-        """``auto_ack``: ack ``ok`` as soon as a valid command is queued. Pass False to ack
+        """``auto_ack``: ack ``ok`` as a valid command is handed to the caller. Pass False to ack
         yourself with :meth:`ack` once the state machine has accepted or refused it."""
         fleet.vehicle(vehicle_id)  # refuses an id that is not in the fleet
         self.settings = settings
@@ -144,6 +147,7 @@ class OperatorBus:
         self._telemetry_published = self._telemetry_replaced = self._telemetry_invalid = 0
         self._delivered = self._rejected = self._acks_published = self._acks_dropped = 0
         self._last_error = ""
+        self._closing = False
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -160,19 +164,23 @@ class OperatorBus:
         if client is not None:
             with contextlib.suppress(Exception, TimeoutError):
                 async with asyncio.timeout(_CLOSE_TIMEOUT_S):
+                    while self._acks and self._client is not None:
+                        await asyncio.sleep(0.01)  # the last verdicts go out first
                     await client.publish(
                         self.topics.status,
                         self._status_payload("offline", clean=True),
                         qos=1,
                         retain=True,
                     )
-        if self._supervisor is not None:
+        self._closing = True
+        for _ in range(3) if self._supervisor is not None else ():
             # Cancelling lets aiomqtt send DISCONNECT (so the will is not published); a broker
-            # that no longer answers gets a second cancel rather than holding up shutdown.
+            # that no longer answers gets another cancel rather than holding up shutdown. On
+            # 3.11 aiomqtt's asyncio.wait_for can swallow a cancel: _closing ends the loop then.
             self._supervisor.cancel()
             done, _ = await asyncio.wait({self._supervisor}, timeout=_CLOSE_TIMEOUT_S)
-            if not done:
-                self._supervisor.cancel()
+            if done:
+                break
         if self._tasks is not None:
             tasks, self._tasks = self._tasks, None
             await tasks.__aexit__(None, None, None)
@@ -247,11 +255,17 @@ class OperatorBus:
             while not self._commands:
                 self._command_ready.clear()
                 await self._command_ready.wait()
-            yield self._commands.popleft()
+            yield self._take()
 
     def next_command_nowait(self) -> Command | None:
         """The oldest waiting command, or None (for a control loop that polls)."""
-        return self._commands.popleft() if self._commands else None
+        return self._take() if self._commands else None
+
+    def _take(self) -> Command:
+        command = self._commands.popleft()
+        if self._auto_ack:  # "ok" = handed to the caller; a dropped one got its error instead
+            self.ack_nowait(command, True)
+        return command
 
     async def ack(self, command: Command, ok: bool, error: str | None = None) -> None:
         """Answer a command (when ``auto_ack`` is off, or to report a later refusal)."""
@@ -290,7 +304,7 @@ class OperatorBus:
     async def _supervise(self) -> None:
         loop = asyncio.get_running_loop()
         backoff = Backoff(self.settings.reconnect_min_s, self.settings.reconnect_max_s, self._rng)
-        while True:
+        while not self._closing:
             up_since: float | None = None
             try:
                 async with self._make_client() as client:
@@ -355,8 +369,6 @@ class OperatorBus:
         self._commands.append(command)
         self._command_ready.set()
         self._delivered += 1
-        if self._auto_ack:
-            self.ack_nowait(command, True)
 
     def _count(self, reason: str) -> None:
         self._refused[reason] = self._refused.get(reason, 0) + 1
@@ -398,10 +410,12 @@ class OperatorBus:
                 await client.publish(
                     self.topics.status, self._status_payload("online"), qos=1, retain=True
                 )
-            while self._acks:
+            for _ in range(min(len(self._acks), _ACKS_PER_ROUND)):
                 await client.publish(self.topics.ack, self._acks[0], qos=1)
                 self._acks.popleft()
                 self._acks_published += 1
+            if self._acks:
+                self._wake.set()  # more after the telemetry
             now = loop.time()
             if self._telemetry is not None and now >= next_telemetry:
                 payload, self._telemetry = self._telemetry, None
