@@ -119,22 +119,7 @@ def parse_command(
     Pure (no clock, no I/O): only the shape is checked here; freshness, replays and the
     signature are the bus's :class:`companion.bus.gate.CommandGate`'s business."""
     data = _json_object(payload)
-    cid = data.get("id")
-    if "id" in data and not _valid_id(cid):
-        raise CommandError(
-            f"id: expected a string of 1-{MAX_ID_CHARS} characters or an integer", None
-        )
-    name = data.get("command")
-    echo = name if isinstance(name, str) and len(name) <= 32 else None
-    if "command" not in data:
-        raise CommandError("command: missing", cid)
-    if not isinstance(name, str):
-        raise CommandError(f"command: expected a string, got {_json_kind(name)}", cid)
-    try:
-        kind = CommandKind(name)
-    except ValueError:
-        known = ", ".join(k.value for k in CommandKind)
-        raise CommandError(f"command: unknown {name[:32]!r} ({known})", cid, echo) from None
+    kind, cid, echo = _kind(data)
     allowed = _COMMON_KEYS | {
         CommandKind.FORMATION: {"formation", "at_s"},
         CommandKind.START: {"at_unix"},
@@ -161,20 +146,31 @@ def parse_command(
     if lifetime_s is not None and lifetime_s <= 0.0:
         raise CommandError(f"lifetime_s: must be > 0, got {lifetime_s:g}", cid, echo)
     sig = _signature(data, cid, echo)
-    body = {k: v for k, v in data.items() if k != "sig"}
+    canonical = canonical_body({k: v for k, v in data.items() if k != "sig"})
     return Command(
-        kind,
-        cid,
-        formation,
-        fleet_wide,
-        received_unix,
-        at_unix,
-        at_s,
-        sent_unix,
-        lifetime_s,
-        sig,
-        canonical_body(body),
-    )
+        kind, cid, formation, fleet_wide, received_unix, at_unix, at_s,
+        sent_unix, lifetime_s, sig, canonical,
+    )  # fmt: skip
+
+
+def _kind(data: dict[str, Any]) -> tuple[CommandKind, str | int | None, str | None]:
+    """The command's kind, id and the name to echo in an error ack."""
+    cid = data.get("id")
+    if "id" in data and not _valid_id(cid):
+        raise CommandError(
+            f"id: expected a string of 1-{MAX_ID_CHARS} characters or an integer", None
+        )
+    name = data.get("command")
+    echo = name if isinstance(name, str) and len(name) <= 32 else None
+    if "command" not in data:
+        raise CommandError("command: missing", cid)
+    if not isinstance(name, str):
+        raise CommandError(f"command: expected a string, got {_json_kind(name)}", cid)
+    try:
+        return CommandKind(name), cid, echo
+    except ValueError:
+        known = ", ".join(k.value for k in CommandKind)
+        raise CommandError(f"command: unknown {name[:32]!r} ({known})", cid, echo) from None
 
 
 def canonical_body(body: Mapping[str, Any]) -> bytes:
