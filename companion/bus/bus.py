@@ -8,8 +8,11 @@ backoff. Nothing the caller does awaits the network:
   a keep-latest slot that the publisher task sends at most ``telemetry_hz`` times a second.
   While disconnected only the newest telemetry is kept (older ones are counted as replaced).
 - Commands arrive validated through :meth:`OperatorBus.commands` (or
-  :meth:`OperatorBus.next_command_nowait`); anything malformed gets an error ack and never
-  reaches the caller. Acks wait in a small queue (newest 64 kept) until they can be sent.
+  :meth:`OperatorBus.next_command_nowait`); anything malformed, unsigned when signatures are
+  required, stale or replayed gets an error ack and never reaches the caller
+  (:class:`companion.bus.gate.CommandGate`). The queue is bounded and drops the oldest (acked
+  as an error), so a flood leaves the newest commands, never a backlog. Acks wait in a small
+  queue (newest 2048 kept) until they can be sent, interleaved with telemetry.
 - The retained status topic says ``online`` while connected and carries the last will
   ``offline`` if the process or its link dies; a clean exit publishes ``offline`` itself.
 """
@@ -23,11 +26,12 @@ import random
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import aiomqtt
 
+from companion.bus.gate import CommandGate
 from companion.bus.messages import (
     MAX_TELEMETRY_BYTES,
     Command,
@@ -45,7 +49,10 @@ from companion.config import FleetConfig
 
 log = logging.getLogger(__name__)
 
-_ACK_BACKLOG = 64
+_ACK_BACKLOG = 2048
+"""Acks kept while they cannot be sent (newest kept): a 1,000-command flood is answered."""
+_ACKS_PER_ROUND = 32
+"""Acks sent before telemetry gets its turn, so a flood of commands cannot starve it."""
 _STABLE_S = 10.0  # a connection that lasted this long resets the backoff
 _CLOSE_TIMEOUT_S = 2.0
 
@@ -83,13 +90,19 @@ class BusStats:
     commands_delivered: int
     """Valid commands queued for the caller."""
     commands_rejected: int
-    """Commands refused (malformed, unknown, retained, queue full)."""
+    """Commands refused (malformed, unknown, retained, unsigned, stale, replayed, dropped)."""
     acks_published: int
     """Acks handed to the broker."""
     acks_dropped: int
     """Acks lost because the backlog overflowed while disconnected."""
     last_error: str
     """Last connection or validation problem, one line ("" if none)."""
+    refused: Mapping[str, int] = field(default_factory=dict)
+    """Refused commands by reason: malformed, retained, overflow (dropped as the oldest of a
+    full queue) and the gate's (unsigned, bad_signature, unstamped, stale, future, replay,
+    replay_cache_full)."""
+    queued: int = 0
+    """Commands waiting for the caller now."""
 
 
 class OperatorBus:
@@ -105,7 +118,7 @@ class OperatorBus:
         command_queue: int = 16,
         seed: int | None = None,
     ) -> None:
-        """``auto_ack``: ack ``ok`` as soon as a valid command is queued. Pass False to ack
+        """``auto_ack``: ack ``ok`` as a valid command is handed to the caller. Pass False to ack
         yourself with :meth:`ack` once the state machine has accepted or refused it."""
         fleet.vehicle(vehicle_id)  # refuses an id that is not in the fleet
         self.settings = settings
@@ -116,7 +129,11 @@ class OperatorBus:
         self._formations = tuple(f.name for f in fleet.mission.formations)
         self._auto_ack = auto_ack
         self._rng = random.Random(seed)
-        self._commands: asyncio.Queue[Command] = asyncio.Queue(command_queue)
+        self._commands: deque[Command] = deque()
+        self._queue_limit = command_queue
+        self._command_ready = asyncio.Event()
+        self.gate = CommandGate(settings)
+        self._refused: dict[str, int] = {}
         self._acks: deque[bytes] = deque(maxlen=_ACK_BACKLOG)
         self._telemetry: bytes | None = None
         self._telemetry_seq = 0
@@ -130,6 +147,7 @@ class OperatorBus:
         self._telemetry_published = self._telemetry_replaced = self._telemetry_invalid = 0
         self._delivered = self._rejected = self._acks_published = self._acks_dropped = 0
         self._last_error = ""
+        self._closing = False
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -146,19 +164,23 @@ class OperatorBus:
         if client is not None:
             with contextlib.suppress(Exception, TimeoutError):
                 async with asyncio.timeout(_CLOSE_TIMEOUT_S):
+                    while self._acks and self._client is not None:
+                        await asyncio.sleep(0.01)  # the last verdicts go out first
                     await client.publish(
                         self.topics.status,
                         self._status_payload("offline", clean=True),
                         qos=1,
                         retain=True,
                     )
-        if self._supervisor is not None:
+        self._closing = True
+        for _ in range(3) if self._supervisor is not None else ():
             # Cancelling lets aiomqtt send DISCONNECT (so the will is not published); a broker
-            # that no longer answers gets a second cancel rather than holding up shutdown.
+            # that no longer answers gets another cancel rather than holding up shutdown. On
+            # 3.11 aiomqtt's asyncio.wait_for can swallow a cancel: _closing ends the loop then.
             self._supervisor.cancel()
             done, _ = await asyncio.wait({self._supervisor}, timeout=_CLOSE_TIMEOUT_S)
-            if not done:
-                self._supervisor.cancel()
+            if done:
+                break
         if self._tasks is not None:
             tasks, self._tasks = self._tasks, None
             await tasks.__aexit__(None, None, None)
@@ -179,6 +201,8 @@ class OperatorBus:
             self._acks_published,
             self._acks_dropped,
             self._last_error,
+            {**self._refused, **self.gate.refused},
+            len(self._commands),
         )
 
     # -- the caller's side (none of these wait for the network) ------------------------------
@@ -228,17 +252,27 @@ class OperatorBus:
     async def commands(self) -> AsyncIterator[Command]:
         """Valid commands, in arrival order, for as long as the bus runs."""
         while True:
-            yield await self._commands.get()
+            while not self._commands:
+                self._command_ready.clear()
+                await self._command_ready.wait()
+            yield self._take()
 
     def next_command_nowait(self) -> Command | None:
         """The oldest waiting command, or None (for a control loop that polls)."""
-        try:
-            return self._commands.get_nowait()
-        except asyncio.QueueEmpty:
-            return None
+        return self._take() if self._commands else None
+
+    def _take(self) -> Command:
+        command = self._commands.popleft()
+        if self._auto_ack:  # "ok" = handed to the caller; a dropped one got its error instead
+            self.ack_nowait(command, True)
+        return command
 
     async def ack(self, command: Command, ok: bool, error: str | None = None) -> None:
         """Answer a command (when ``auto_ack`` is off, or to report a later refusal)."""
+        self.ack_nowait(command, ok, error)
+
+    def ack_nowait(self, command: Command, ok: bool, error: str | None = None) -> None:
+        """:meth:`ack` for synchronous callers (a state machine's verdict callback)."""
         self._queue_ack(ack_payload(self.vehicle_id, command.id, command.kind.value, ok, error))
 
     # -- the connection ----------------------------------------------------------------------
@@ -255,7 +289,7 @@ class OperatorBus:
         return aiomqtt.Client(
             s.host,
             s.port,
-            username=s.username,
+            username=s.user_name(self.fleet_name, self.vehicle_id),
             password=s.password,
             identifier=self.client_id,
             will=aiomqtt.Will(
@@ -270,7 +304,7 @@ class OperatorBus:
     async def _supervise(self) -> None:
         loop = asyncio.get_running_loop()
         backoff = Backoff(self.settings.reconnect_min_s, self.settings.reconnect_max_s, self._rng)
-        while True:
+        while not self._closing:
             up_since: float | None = None
             try:
                 async with self._make_client() as client:
@@ -307,32 +341,37 @@ class OperatorBus:
         payload = message.payload
         if not isinstance(payload, bytes | bytearray):
             payload = b"" if payload is None else str(payload).encode()
+        now = time.time()
         try:
             if message.retain:
+                self._count("retained")
                 raise CommandError("retained commands are ignored (clear the retained message)")
-            command = parse_command(
-                bytes(payload),
-                formations=self._formations,
-                fleet_wide=topic == self.topics.fleet_command,
-                received_unix=time.time(),
-            )
+            try:
+                command = parse_command(
+                    bytes(payload),
+                    formations=self._formations,
+                    fleet_wide=topic == self.topics.fleet_command,
+                    received_unix=now,
+                )
+            except CommandError:
+                self._count("malformed")
+                raise
+            self.gate.admit(command, topic, now)
         except CommandError as exc:
             self._rejected += 1
             self._queue_ack(ack_payload(self.vehicle_id, exc.id, exc.command, False, str(exc)))
             return
-        try:
-            self._commands.put_nowait(command)
-        except asyncio.QueueFull:
+        if len(self._commands) >= self._queue_limit:
+            oldest = self._commands.popleft()  # the newest command matters, not a backlog
             self._rejected += 1
-            self._queue_ack(
-                ack_payload(
-                    self.vehicle_id, command.id, command.kind.value, False, "busy: queue full"
-                )
-            )
-            return
+            self._count("overflow")
+            self.ack_nowait(oldest, False, "dropped: command queue full, newer commands came")
+        self._commands.append(command)
+        self._command_ready.set()
         self._delivered += 1
-        if self._auto_ack:
-            self._queue_ack(ack_payload(self.vehicle_id, command.id, command.kind.value, True))
+
+    def _count(self, reason: str) -> None:
+        self._refused[reason] = self._refused.get(reason, 0) + 1
 
     def _queue_ack(self, payload: bytes) -> None:
         if len(self._acks) == self._acks.maxlen:
@@ -371,10 +410,12 @@ class OperatorBus:
                 await client.publish(
                     self.topics.status, self._status_payload("online"), qos=1, retain=True
                 )
-            while self._acks:
+            for _ in range(min(len(self._acks), _ACKS_PER_ROUND)):
                 await client.publish(self.topics.ack, self._acks[0], qos=1)
                 self._acks.popleft()
                 self._acks_published += 1
+            if self._acks:
+                self._wake.set()  # more after the telemetry
             now = loop.time()
             if self._telemetry is not None and now >= next_telemetry:
                 payload, self._telemetry = self._telemetry, None
