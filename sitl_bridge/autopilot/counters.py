@@ -44,6 +44,9 @@ PROBLEMS = frozenset(
         "command_invalid",
         "command_unsupported",
         "param_refused",
+        "param_unknown",
+        "setpoint_unsupported",
+        "mission_item_refused",
         "signing_refused",
         "tx_error",
     }

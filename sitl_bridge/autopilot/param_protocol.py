@@ -1,9 +1,12 @@
 """The MAVLink parameter protocol over a :class:`~sitl_bridge.autopilot.params.ParamStore`.
 
 PARAM_REQUEST_LIST queues ``_HASH_CHECK`` and then every index, sent a few per tick as PX4 paces
-them; PARAM_REQUEST_READ answers by name (index -1) or by index; PARAM_SET validates, stores and
-echoes PARAM_VALUE (also when refused, with the unchanged value and a STATUSTEXT, so the sender
-sees what the vehicle holds). Unknown names get no answer, as on PX4.
+them; PARAM_REQUEST_READ answers by name (index -1) or by index; PARAM_SET stores and echoes
+PARAM_VALUE, out-of-range values included, as PX4 does. What PX4 refuses gets PX4's PARAM_ERROR
+to the sender and no PARAM_VALUE: an unknown name or index (DOES_NOT_EXIST), a type other than
+INT32/REAL32 (TYPE_UNSUPPORTED), a type that is not the parameter's (TYPE_MISMATCH), a set of
+``_HASH_CHECK`` (READ_ONLY, which also stops a list in progress). A non-finite value, which PX4
+would store, is refused here (VALUE_OUT_OF_RANGE and a STATUSTEXT): it would break the physics.
 """
 
 from __future__ import annotations
@@ -15,7 +18,14 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.autopilot.counters import Counters
-from sitl_bridge.autopilot.params import HASH_CHECK, ParamError, ParamStore, int32_to_wire
+from sitl_bridge.autopilot.params import (
+    HASH_CHECK,
+    PX4_CLAMPS,
+    ParamError,
+    ParamStore,
+    ParamType,
+    int32_to_wire,
+)
 
 if TYPE_CHECKING:
     from sitl_bridge.autopilot.link import Link
@@ -24,6 +34,8 @@ PARAMS_PER_TICK = 25
 """PARAM_VALUEs a list request sends per bridge tick (2500/s at 100 Hz)."""
 _HASH_TYPE = mavlink.MAV_PARAM_TYPE_UINT32
 _HASH_INDEX = 65535  # -1 as uint16
+TYPE_UNSUPPORTED, TYPE_MISMATCH = 6, 7
+"""MAV_PARAM_ERROR values PX4 sends that pymavlink 2.4's enum predates (common.xml: 6, 7)."""
 
 
 class ParamService:
@@ -50,27 +62,60 @@ class ParamService:
             self._set(msg, link)
 
     def _read(self, msg, link: Link) -> None:
-        name = self.store.name_at(msg.param_index) if msg.param_index >= 0 else msg.param_id
+        by_index = msg.param_index >= 0
+        name = self.store.name_at(msg.param_index) if by_index else msg.param_id
         if name == HASH_CHECK:
             link.send(self._hash_message())
         elif name is not None and name in self.store:
             link.send(self.value_message(name))
         else:
             self._counters.inc("param_unknown")
+            index = msg.param_index if by_index else -1
+            self._error(msg, link, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST, index)
 
     def _set(self, msg, link: Link) -> None:
         name = msg.param_id
-        if name not in self.store:
+        error = self._set_refusal(name, msg.param_type)
+        if name == HASH_CHECK:
+            self._queue = deque(item for item in self._queue if item[0] is not link)
+        if error is not None:
             self._counters.inc("param_refused")
+            self._error(msg, link, error)
             return
+        wanted = self.store.decode_set(name, msg.param_value)
         try:
-            value = self.store.decode_set(name, msg.param_value, msg.param_type)
-            self.store.set(name, value)
-            self._counters.inc("param_set")
+            stored = self.store.set(name, wanted, strict=False)
         except ParamError as exc:
             self._counters.inc("param_refused")
             self._notify(mavlink.MAV_SEVERITY_WARNING, f"Param set refused: {exc}")
+            self._error(msg, link, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+            return
+        self._counters.inc("param_set")
+        spec = self.store.spec(name)
+        if not spec.minimum <= stored <= spec.maximum:
+            self._counters.inc("param_out_of_range")
+        if stored != wanted:
+            self._notify(mavlink.MAV_SEVERITY_CRITICAL, PX4_CLAMPS[name][1])
         link.send(self.value_message(name))
+
+    def _set_refusal(self, name: str, wire_type: int) -> int | None:
+        if name == HASH_CHECK:
+            return mavlink.MAV_PARAM_ERROR_READ_ONLY
+        if name not in self.store:
+            return mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
+        if wire_type not in (ParamType.INT32, ParamType.REAL32):
+            return TYPE_UNSUPPORTED
+        if wire_type != self.store.spec(name).type:
+            return TYPE_MISMATCH
+        return None
+
+    @staticmethod
+    def _error(msg, link: Link, error: int, index: int = -1) -> None:
+        hdr = msg.get_header()
+        name = b"" if index >= 0 else msg.param_id.encode()[:16]
+        link.send(
+            mavlink.MAVLink_param_error_message(hdr.srcSystem, hdr.srcComponent, name, index, error)
+        )
 
     def value_message(self, name: str):
         store = self.store

@@ -5,6 +5,11 @@ sent *bytewise* (its four bytes reinterpreted as a float, MAV_PROTOCOL_CAPABILIT
 BYTEWISE), not cast. Ground stations list them with PARAM_REQUEST_LIST and QGroundControl expects
 the ``_HASH_CHECK`` pseudo-parameter (a hash of the whole set) first. The flight-controller gains
 are the plant's own (:mod:`sitl_bridge.flight_control.params`), served under their PX4 names.
+
+PX4 stores whatever finite value a PARAM_SET carries, outside its documented limits too, and
+echoes it; only MPC_TILTMAX_AIR above 89° is clamped (and stored clamped) by its controller.
+The store does the same, and the emulator *uses* each value clamped into its [minimum, maximum],
+so no value can break the shared physics. Boot values from a fleet file are checked strictly.
 """
 
 from __future__ import annotations
@@ -41,9 +46,10 @@ class ParamSpec:
     default: float
     """Boot value."""
     minimum: float = -math.inf
-    """PARAM_SET below this is refused (PX4's metadata minimum)."""
+    """PX4's metadata minimum: a boot value below it is refused, a PARAM_SET stored but used
+    clamped to it."""
     maximum: float = math.inf
-    """PARAM_SET above this is refused."""
+    """PX4's metadata maximum (same rules)."""
     flight: bool = False
     """Forwarded to the plant's flight controller (``SixDofPlant.set_flight_param``)."""
 
@@ -139,7 +145,11 @@ def wire_to_int32(value: float) -> int:
 
 
 class ParamError(ValueError):
-    """A PARAM_SET the store refuses; the message goes out as a STATUSTEXT."""
+    """A value the store refuses; the message goes out as a STATUSTEXT."""
+
+
+PX4_CLAMPS = {"MPC_TILTMAX_AIR": (89.0, "Tilt constrained to safe value")}
+"""Parameters PX4 itself clamps and stores clamped: name → (maximum, PX4's STATUSTEXT)."""
 
 
 class ParamStore:
@@ -163,6 +173,12 @@ class ParamStore:
         return len(self._order)
 
     def __getitem__(self, name: str) -> float:
+        """The value the emulator uses: the stored one clamped into the spec's limits."""
+        spec = self._specs[name]
+        return min(max(self._values[name], spec.minimum), spec.maximum)
+
+    def stored(self, name: str) -> float:
+        """The value as stored and served (PARAM_VALUE), possibly outside the limits."""
         return self._values[name]
 
     def __contains__(self, name: str) -> bool:
@@ -181,19 +197,25 @@ class ParamStore:
         for name in self._order:
             yield name, self._values[name]
 
-    def set(self, name: str, value: float) -> float:
-        """Validate and store; returns the stored value. Raises KeyError or ParamError."""
+    def set(self, name: str, value: float, strict: bool = True) -> float:
+        """Validate and store; returns the stored value. Raises KeyError or ParamError.
+
+        ``strict`` (boot values) refuses a value outside the limits; otherwise (PARAM_SET) it is
+        stored as PX4 stores it, except PX4's own clamps (:data:`PX4_CLAMPS`).
+        """
         spec = self._specs[name]
         value = float(value)
         if not math.isfinite(value):
             raise ParamError(f"{name}: value must be finite")
         if spec.type is ParamType.INT32 and value != int(value):
             raise ParamError(f"{name}: integer parameter, got {value:g}")
-        if not spec.minimum <= value <= spec.maximum:
+        if strict and not spec.minimum <= value <= spec.maximum:
             raise ParamError(f"{name}: {value:g} outside [{spec.minimum:g}, {spec.maximum:g}]")
+        if name in PX4_CLAMPS:
+            value = min(value, PX4_CLAMPS[name][0])
         self._values[name] = value
         if self._on_change is not None:
-            self._on_change(spec, value)
+            self._on_change(spec, self[name])
         return value
 
     def wire_value(self, name: str) -> float:
@@ -202,11 +224,9 @@ class ParamStore:
         value = self._values[name]
         return int32_to_wire(int(value)) if spec.type is ParamType.INT32 else value
 
-    def decode_set(self, name: str, wire: float, wire_type: int) -> float:
-        """The value a PARAM_SET carries, decoded by the parameter's own type."""
+    def decode_set(self, name: str, wire: float) -> float:
+        """The value a PARAM_SET of the parameter's own type carries (bytewise for INT32)."""
         spec = self._specs[name]
-        if wire_type != spec.type:
-            raise ParamError(f"{name}: type {wire_type} sent, parameter is {spec.type.name}")
         return float(wire_to_int32(wire)) if spec.type is ParamType.INT32 else float(wire)
 
     def hash_value(self) -> int:

@@ -3,7 +3,10 @@
 A message addressed to another system (or to another component of this one) is dropped
 silently and counted, so a command for sysid 2 never gets an ack from sysid 1. Commands go to the
 link layer (stream control, capabilities, home) or to the commander (arming, modes); anything
-else gets UNSUPPORTED. Handlers run one at a time, in arrival order, inside the bridge's step.
+else gets UNSUPPORTED. Mission, parameter and FTP traffic get PX4's answers. The setpoints PX4
+flies but this emulator does not (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_GLOBAL_INT,
+MANUAL_CONTROL) are counted (``setpoint_unsupported.KIND``) and refused with one STATUSTEXT per
+kind, never silently. Handlers run one at a time, in arrival order, inside the bridge's step.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_bridge.autopilot import ftp
 
 if TYPE_CHECKING:
     from sitl_bridge.autopilot.link import Address, Link
@@ -128,6 +133,50 @@ def _on_setup_signing(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
     v.handle_setup_signing(msg, bool(getattr(msg, "_signed", False)))
 
 
+def _on_mission(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
+    if not v.mission_service.addressed(msg):
+        v.counters.inc("rx_foreign")
+        return
+    v.mission_service.handle(msg, link, v.now)
+
+
+def _on_ftp(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
+    if not ftp.addressed(v.sysid, msg):
+        v.counters.inc("rx_foreign")
+        return
+    v.counters.inc("ftp_requests")
+    hdr = msg.get_header()
+    link.send(ftp.reply(msg, hdr.srcSystem, hdr.srcComponent))
+
+
+_UNFLOWN = {
+    "SET_ATTITUDE_TARGET": "attitude/thrust offboard is not emulated",
+    "SET_POSITION_TARGET_GLOBAL_INT": "global offboard setpoints are not emulated",
+    "MANUAL_CONTROL": "no manual control input is emulated",
+}
+
+
+def _on_unflown(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
+    kind = msg.get_type()
+    target = (msg.target, 1) if kind == "MANUAL_CONTROL" else (
+        msg.target_system, msg.target_component,
+    )  # fmt: skip
+    if not addressed_to_us(v, *target):
+        v.counters.inc("rx_foreign")
+        return
+    counter = f"setpoint_unsupported.{kind.lower()}"
+    first = v.counters[counter] == 0
+    v.counters.inc(counter)
+    if first:
+        hint = "use SET_POSITION_TARGET_LOCAL_NED"
+        v.statustext(mavlink.MAV_SEVERITY_WARNING, f"{kind} ignored: {_UNFLOWN[kind]}; {hint}")
+
+
+_MISSION_KINDS = (
+    "MISSION_REQUEST_LIST", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_COUNT",
+    "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+)  # fmt: skip
+
 _HANDLERS = {
     "COMMAND_LONG": _on_command,
     "COMMAND_INT": _on_command,
@@ -139,4 +188,7 @@ _HANDLERS = {
     "PING": _on_ping,
     "HEARTBEAT": _on_heartbeat,
     "SETUP_SIGNING": _on_setup_signing,
+    "FILE_TRANSFER_PROTOCOL": _on_ftp,
+    **{kind: _on_mission for kind in _MISSION_KINDS},
+    **{kind: _on_unflown for kind in _UNFLOWN},
 }

@@ -249,14 +249,16 @@ def ping(v: EmulatedPx4, s: Snapshot, i: int):
 
 
 def autopilot_version(v: EmulatedPx4, s: Snapshot, i: int):
+    # Only what is emulated: the mission transfer in both encodings (MAVSDK refuses to transfer
+    # without MISSION_INT; missions are stored, never flown), not FENCE/RALLY (nothing enforced),
+    # FTP (every request is NAKed), SET_ATTITUDE_TARGET or FLIGHT_TERMINATION.
     caps = (
         mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-        | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
         | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
         | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
         | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
         | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     )
     version = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0, release

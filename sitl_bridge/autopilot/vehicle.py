@@ -24,6 +24,7 @@ from sitl_bridge.autopilot.commander import Commander
 from sitl_bridge.autopilot.commands import COMMANDS
 from sitl_bridge.autopilot.counters import Counters
 from sitl_bridge.autopilot.link import Address, Link
+from sitl_bridge.autopilot.mission import MissionService
 from sitl_bridge.autopilot.modes import NavState
 from sitl_bridge.autopilot.navigator import Navigator
 from sitl_bridge.autopilot.param_protocol import ParamService
@@ -116,6 +117,7 @@ class EmulatedPx4:
         overrides = {"MAV_SYS_ID": float(self.sysid), **setup.param_overrides}
         self.params = ParamStore(param_specs(plant.params), overrides, self._param_changed)
         self.params_service = ParamService(self.params, self.counters, self.statustext)
+        self.mission_service = MissionService(self.sysid, self.counters, self.statustext)
         self.offboard = offboard.OffboardSignal()
         self.navigator = Navigator(self.params)
         self.commander = Commander(
@@ -203,6 +205,7 @@ class EmulatedPx4:
     def emit(self, snap: telemetry.Snapshot, tick_link: Link | None = None) -> None:
         """Send what is due at ``snap.now_us``; with ``tick_link``, end with the lockstep tick."""
         self.params_service.pump()
+        self.mission_service.pump(self.now)
         for link in self.links:
             due = self.schedules[id(link)].due(snap.now_us)
             is_tick = link is tick_link

@@ -51,7 +51,7 @@ def test_specs_are_px4_named_typed_and_sorted():
         assert required in by
 
 
-def test_store_refuses_out_of_range_nan_and_fractions():
+def test_boot_values_are_checked_strictly():
     store = ParamStore(param_specs())
     with pytest.raises(ParamError):
         store.set("COM_OF_LOSS_T", math.nan)
@@ -61,7 +61,25 @@ def test_store_refuses_out_of_range_nan_and_fractions():
         store.set("COM_OBL_RC_ACT", 2.5)
     with pytest.raises(KeyError):
         store.set("NOT_A_PARAM", 1)
+    with pytest.raises(ParamError):
+        ParamStore(param_specs(), {"MPC_XY_CRUISE": 100.0})
     assert store["COM_OBL_RC_ACT"] == 0
+
+
+def test_out_of_range_set_is_stored_as_px4_and_used_clamped():
+    store = ParamStore(param_specs())
+    assert store.set("COM_OBL_RC_ACT", 9, strict=False) == 9
+    assert store.stored("COM_OBL_RC_ACT") == 9  # served as sent
+    assert store["COM_OBL_RC_ACT"] == 7  # flown within PX4's documented range
+    assert wire_to_int32(store.wire_value("COM_OBL_RC_ACT")) == 9
+    with pytest.raises(ParamError):
+        store.set("COM_OF_LOSS_T", math.inf, strict=False)
+
+
+def test_px4_clamps_tilt_above_89_degrees():
+    store = ParamStore(param_specs())
+    assert store.set("MPC_TILTMAX_AIR", 120.0, strict=False) == 89.0
+    assert store.stored("MPC_TILTMAX_AIR") == 89.0
 
 
 def test_hash_tracks_values():
@@ -71,13 +89,14 @@ def test_hash_tracks_values():
     assert a.hash_value() != b.hash_value()
 
 
-def test_on_change_sees_accepted_sets_only():
+def test_on_change_sees_the_value_in_use():
     seen = []
     store = ParamStore(param_specs(), on_change=lambda spec, v: seen.append((spec.name, v)))
     store.set("MPC_TILTMAX_AIR", 30.0)
+    store.set("MPC_TILTMAX_AIR", 10.0, strict=False)  # below PX4's minimum of 20
     with pytest.raises(ParamError):
-        store.set("MPC_TILTMAX_AIR", 95.0)
-    assert seen == [("MPC_TILTMAX_AIR", 30.0)]
+        store.set("MPC_TILTMAX_AIR", math.nan, strict=False)
+    assert seen == [("MPC_TILTMAX_AIR", 30.0), ("MPC_TILTMAX_AIR", 20.0)]
 
 
 class _Sink:
@@ -108,14 +127,89 @@ def test_list_sends_hash_first_then_every_index():
     assert all(m.param_count == len(store) for m in link.sent)
 
 
-def test_set_with_wrong_type_is_refused_and_echoes_old_value():
-    service, store, texts = _service()
+def _from(msg, sysid=255, compid=190):
+    """Give a hand-built message a sender, as parsing one off the wire would."""
+    msg.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid))
+    return msg
+
+
+def test_set_with_wrong_type_gets_px4s_type_mismatch_error():
+    service, store, _ = _service()
     link = _Sink()
     msg = mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", 5.0, ParamType.REAL32)
-    service.handle(msg, link)
+    service.handle(_from(msg), link)
     assert store["COM_OBL_RC_ACT"] == 0
-    assert wire_to_int32(link.sent[-1].param_value) == 0
-    assert texts and "COM_OBL_RC_ACT" in texts[-1]
+    (err,) = link.sent
+    assert err.get_type() == "PARAM_ERROR" and err.error == 7  # MAV_PARAM_ERROR_TYPE_MISMATCH
+    assert err.param_id == "COM_OBL_RC_ACT" and err.param_index == -1
+    assert (err.target_system, err.target_component) == (255, 190)
+
+
+@pytest.mark.parametrize(
+    ("name", "wire_type", "error"),
+    [
+        (b"NOT_A_PARAM", ParamType.REAL32, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST),
+        (b"MPC_XY_CRUISE", mavlink.MAV_PARAM_TYPE_UINT8, 6),  # TYPE_UNSUPPORTED
+        (HASH_CHECK.encode(), ParamType.INT32, mavlink.MAV_PARAM_ERROR_READ_ONLY),
+    ],
+)
+def test_set_refusals_are_param_errors(name, wire_type, error):
+    service, _store, _ = _service()
+    link = _Sink()
+    service.handle(_from(mavlink.MAVLink_param_set_message(1, 1, name, 1.0, wire_type)), link)
+    assert [(m.get_type(), m.error) for m in link.sent] == [("PARAM_ERROR", error)]
+
+
+def test_hash_check_set_stops_a_list_in_progress():
+    service, store, _ = _service()
+    link = _Sink()
+    service.handle(mavlink.MAVLink_param_request_list_message(1, 1), link)
+    service.pump()
+    msg = mavlink.MAVLink_param_set_message(1, 1, HASH_CHECK.encode(), 0.0, ParamType.INT32)
+    service.handle(_from(msg), link)
+    sent = len(link.sent)
+    service.pump()
+    assert len(link.sent) == sent and sent < len(store)
+
+
+def test_out_of_range_set_is_echoed_as_sent():
+    service, store, texts = _service()
+    link = _Sink()
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"MPC_XY_CRUISE", 50.0, ParamType.REAL32)
+    service.handle(_from(msg), link)
+    (echo,) = link.sent
+    assert echo.get_type() == "PARAM_VALUE" and echo.param_value == 50.0
+    assert store["MPC_XY_CRUISE"] == 20.0 and not texts
+
+
+def test_nonfinite_set_is_refused_with_a_statustext():
+    service, store, texts = _service()
+    link = _Sink()
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"MPC_XY_CRUISE", math.nan, ParamType.REAL32)
+    service.handle(_from(msg), link)
+    assert [(m.get_type(), m.error) for m in link.sent] == [("PARAM_ERROR", 2)]
+    assert store["MPC_XY_CRUISE"] == 5.0 and "MPC_XY_CRUISE" in texts[-1]
+
+
+def test_tilt_above_89_is_clamped_with_px4s_statustext():
+    service, _store, texts = _service()
+    link = _Sink()
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"MPC_TILTMAX_AIR", 95.0, ParamType.REAL32)
+    service.handle(_from(msg), link)
+    assert link.sent[-1].param_value == 89.0
+    assert texts == ["Tilt constrained to safe value"]
+
+
+@pytest.mark.parametrize("index", [-1, 9999])
+def test_unknown_read_gets_does_not_exist(index):
+    service, _, _ = _service()
+    link = _Sink()
+    read = mavlink.MAVLink_param_request_read_message(1, 1, b"NOPE_NOPE", index)
+    service.handle(_from(read), link)
+    (err,) = link.sent
+    assert err.get_type() == "PARAM_ERROR" and err.error == mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
+    assert err.param_index == index
+    assert err.param_id == ("NOPE_NOPE" if index < 0 else "")
 
 
 def test_set_int_bytewise_then_read_by_name():
