@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from companion.config import ConfigError, load_fleet_config
+from sitl_bridge.fleet.cli_args import positive_float
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     clock.add_argument("--realtime", action="store_true", help="follow the wall clock")
     p.add_argument("--out", type=Path, help="write states.csv and bridge_stats.json here")
     p.add_argument("--gcs", action="store_true", help="also open the GCS links (18570+k)")
-    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--duration", type=positive_float, help="stop after this many simulated seconds")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return p
 
@@ -68,8 +69,6 @@ def _spec(argv: list[str] | None):
         clock = ClockMode.LOCKSTEP
     elif args.realtime:
         clock = ClockMode.REALTIME
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError(f"--duration: must be > 0, got {args.duration:g}")
     served = _select(config, args.vehicles)
     tick_us_for(config, sim, clock)
     endpoints = resolve_endpoints(config, sim.sitl, served, args.gcs or sim.sitl.gcs)

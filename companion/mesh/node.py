@@ -52,6 +52,10 @@ _LATENCY_SAMPLES = 8192
 _EVENT_QUEUE = 1024
 
 
+class MeshSocketError(OSError):
+    """The mesh socket cannot open (port in use, no such address): the companion exits 3."""
+
+
 class NeighbourStatus(StrEnum):
     PENDING = "pending"
     """Not heard yet; declared lost if still silent ``timeout_s`` after the node started."""
@@ -326,7 +330,7 @@ class MeshNode:
         except OSError as exc:
             sock.close()
             where = f"{group[0]}:{group[1]}" if group else f"{host}:{port}"
-            raise OSError(
+            raise MeshSocketError(
                 exc.errno, f"mesh: cannot bind {where} for {self.vehicle_id}: {exc.strerror}"
             ) from None
         return sock

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from companion.config import ConfigError, load_fleet_config
-from sitl_bridge.fleet.cli_args import add_law_overrides, add_safety_switch
+from sitl_bridge.fleet.cli_args import add_law_overrides, add_safety_switch, count, positive_float
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,34 +33,36 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="run directory to write")
     s.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
     add_law_overrides(s)
-    s.add_argument("--duration", type=float, help="stop after this many seconds")
+    s.add_argument("--duration", type=positive_float, help="stop after this many seconds")
 
     k = sub.add_parser("compare", help="PID vs ASMC vs SGASMC on one scenario and seed")
     k.add_argument("config", type=Path)
     k.add_argument("--out", type=Path, required=True)
     k.add_argument("--plant", choices=["six_dof", "reduced"], help="override [sim] plant")
-    k.add_argument("--duration", type=float, help="stop each run after this many seconds")
+    k.add_argument("--duration", type=positive_float, help="stop each run after this many seconds")
     add_safety_switch(k)
 
     w = sub.add_parser(
         "sweep", help="Monte Carlo: random draws flown plain, expanded and expanded + filter"
     )
     w.add_argument("config", type=Path)
-    w.add_argument("--runs", type=int, required=True, help="number of random draws")
+    w.add_argument("--runs", type=count(1), required=True, help="number of random draws")
     w.add_argument("--out", type=Path, required=True, help="sweep directory to write")
-    w.add_argument("--duration", type=float, help="seconds per run (default [safety.sweep])")
+    w.add_argument(
+        "--duration", type=positive_float, help="seconds per run (default [safety.sweep])"
+    )
     w.add_argument("--scheduler", help="address of a running Dask scheduler (default: local)")
-    w.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
+    w.add_argument("--workers", type=count(1), help="local worker processes (default: CPU count)")
 
     from sitl_bridge.fleet import sitl_cli
 
     sitl_cli.add_parser(sub)
 
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
-    n.add_argument("--leaders", type=int, required=True)
-    n.add_argument("--followers", type=int, required=True)
-    n.add_argument("--safety-distance", type=float, default=0.3)
-    n.add_argument("--duration", type=float, default=60.0)
+    n.add_argument("--leaders", type=count(1), required=True)
+    n.add_argument("--followers", type=count(0), required=True)
+    n.add_argument("--safety-distance", type=positive_float, default=0.3)
+    n.add_argument("--duration", type=positive_float, default=60.0)
     n.add_argument("--out", type=Path, help="file to write (default: stdout)")
     return p
 
@@ -120,8 +122,6 @@ def _sim(args) -> int:
     from sitl_bridge.fleet.rundir import score, write_run
     from sitl_bridge.fleet.sim import RunOptions, simulate
 
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration must be > 0, got {args.duration:g}")
     config, sim = _load_for_run(args)
     opts = RunOptions(
         controller=ControllerKind(args.controller) if args.controller else None,
@@ -160,8 +160,6 @@ def _summary(m: dict, out: Path) -> None:
 def _compare(args) -> int:
     from sitl_bridge.fleet.compare import compare
 
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration must be > 0, got {args.duration:g}")
     config, sim = _load_for_run(args)
     result = compare(config, sim, args.out, duration_s=args.duration)
     for name in ("pid", "asmc", "sgasmc"):
@@ -177,12 +175,6 @@ def _compare(args) -> int:
 def _sweep(args) -> int:
     from sitl_bridge.fleet.sweep import run_sweep
 
-    if args.runs < 1:
-        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration must be > 0, got {args.duration:g}")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     result = run_sweep(
         args.config,
         args.runs,
@@ -207,10 +199,6 @@ def _sweep(args) -> int:
 def _new(args) -> int:
     from sitl_bridge.fleet.generator import generate
 
-    if args.leaders < 1 or args.followers < 0:
-        raise ConfigError("--leaders must be >= 1 and --followers >= 0")
-    if args.safety_distance <= 0 or args.duration <= 0:
-        raise ConfigError("--safety-distance and --duration must be > 0")
     try:
         text = generate(
             args.leaders,

@@ -572,6 +572,9 @@ def start_run(config_path: Path, options: SitlOptions) -> SitlRun:
             raise ConfigError(
                 f"--kill: unknown vehicle {vid!r} (vehicles: {', '.join(source.ids)})"
             )
+    busy = ports_in_use(source)
+    if busy:
+        raise SitlError(f"ports already in use: {', '.join(busy)}")
     options.out.mkdir(parents=True, exist_ok=True)
     overrides = options.overrides
     if options.mqtt_url is not None:

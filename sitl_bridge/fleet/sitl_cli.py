@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from companion.config import ConfigError
-from sitl_bridge.fleet.cli_args import add_law_overrides
+from sitl_bridge.fleet.cli_args import add_law_overrides, positive_float
 
 
 def add_parser(sub) -> None:
@@ -34,7 +34,7 @@ def add_parser(sub) -> None:
     s.add_argument(
         "--no-sim", action="store_true", help="skip the fleet sim reference run in report.md"
     )
-    s.add_argument("--timeout", type=float, help="give up after this many wall seconds")
+    s.add_argument("--timeout", type=positive_float, help="give up after this many wall seconds")
     net = s.add_argument_group(
         "network namespaces (root; docs/impairment.md)",
         "each companion in its own namespace, the mesh over veths with these impairments; "
@@ -55,7 +55,7 @@ def _kills(items: list[str]) -> tuple[tuple[str, float], ...]:
             t = float(at)
         except ValueError:
             t = float("nan")
-        if not sep or not vid or not t >= 0.0:
+        if not sep or not vid or not 0.0 <= t < float("inf"):
             raise ConfigError(f"--kill: expected ID@SECONDS, got {item!r}")
         out.append((vid, t))
     return tuple(out)
@@ -107,8 +107,6 @@ def run(args) -> int:
         start_run,
     )
 
-    if args.timeout is not None and not args.timeout > 0:
-        raise ConfigError(f"--timeout must be > 0, got {args.timeout:g}")
     options = SitlOptions(
         out=args.out,
         lockstep=not args.realtime,
@@ -118,7 +116,11 @@ def run(args) -> int:
         wall_timeout_s=args.timeout,
         netns=_impairment(args),
     )
-    run_ = start_run(args.config, options)
+    try:
+        run_ = start_run(args.config, options)
+    except SitlError as exc:  # a fleet port is taken: nothing was started or written
+        print(f"fleet: error: {exc}", file=sys.stderr)
+        return 3
     started = time.monotonic()
 
     def say(line: str) -> None:

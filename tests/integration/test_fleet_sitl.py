@@ -594,9 +594,21 @@ def test_ctrl_c_mid_flight_stops_every_process_and_frees_every_port(
             ["--kill", "F9@3"],
             "fleet: error: --kill: unknown vehicle 'F9' (vehicles: L1, L2, F1)",
         ),
-        (["--timeout", "0"], "fleet: error: --timeout must be > 0, got 0"),
-        (["--timeout", "-5"], "fleet: error: --timeout must be > 0, got -5"),
-        (["--timeout", "nan"], "fleet: error: --timeout must be > 0, got nan"),
+        (
+            ["--timeout", "0"],
+            "fleet sitl: error: argument --timeout: must be a finite number > 0, got '0' "
+            "(see fleet sitl --help)",
+        ),
+        (
+            ["--timeout", "-5"],
+            "fleet sitl: error: argument --timeout: must be a finite number > 0, got '-5' "
+            "(see fleet sitl --help)",
+        ),
+        (
+            ["--timeout", "nan"],
+            "fleet sitl: error: argument --timeout: must be a finite number > 0, got 'nan' "
+            "(see fleet sitl --help)",
+        ),
     ],
 )
 def test_bad_arguments_are_one_line_errors(tmp_path, args, message):
@@ -627,7 +639,9 @@ def test_missing_config_is_a_one_line_error(tmp_path):
     assert not out.exists()
 
 
-def test_a_bridge_that_cannot_start_is_a_one_line_process_failure(tmp_path, port_block, harnesses):
+def test_a_taken_fleet_port_is_refused_in_one_line_before_anything_starts(
+    tmp_path, port_block, harnesses
+):
     base = port_block()
     config = three_vehicles(tmp_path / "fleet.toml", base)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
@@ -635,10 +649,6 @@ def test_a_bridge_that_cannot_start_is_a_one_line_process_failure(tmp_path, port
         h = fly(harnesses, config, tmp_path / "run", timeout=240)
     assert h.proc.returncode == 3, h.stderr[-3000:]
     assert "Traceback" not in h.stderr
-    last = h.stderr.strip().splitlines()[-1]
-    assert last.startswith("fleet: error: sitl-bridge did not start (")
-    assert str(base + 20) in last and "bridge.log" in last
-    processes = json.loads((tmp_path / "run" / "processes.json").read_text())
-    assert all(e["pid"] is None for e in processes["companions"].values())  # none started
-    assert processes["bridge"]["exit_code"] not in (0, None)
+    assert h.stderr.strip() == f"fleet: error: ports already in use: L1 127.0.0.1:{base + 20}"
+    assert not (tmp_path / "run").exists()  # no bridge, no companion, no run directory
     assert processes_of(tmp_path / "run") == []

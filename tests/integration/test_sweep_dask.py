@@ -88,8 +88,8 @@ def test_a_saved_run_replays_with_fleet_sim_to_the_same_min_separation(swept, ar
 
 def test_bad_sweep_arguments_fail_in_one_line(tmp_path):
     for args, fragment in (
-        (["--runs", "0"], "--runs must be >= 1"),
-        (["--runs", "1", "--workers", "0"], "--workers must be >= 1"),
+        (["--runs", "0"], "--runs: must be >= 1"),
+        (["--runs", "1", "--workers", "0"], "--workers: must be >= 1"),
         (["--runs", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot connect"),
     ):
         proc = _fleet("sweep", str(PAPER), "--out", str(tmp_path / "x"), *args, timeout=120)
