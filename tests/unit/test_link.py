@@ -128,6 +128,7 @@ def _link(table):
 def test_link_section_defaults_and_values():
     s = _link({})
     assert s.offboard_loss_action is AutopilotAction.HOLD and s.start is StartRule.AUTOPILOT_CLOCK
+    assert s.link_timeout_s == 5.0 and _link({"link_timeout_s": 2}).link_timeout_s == 2.0
     s = _link({"offboard_loss_action": "land", "start": "command", "signing_key": "ab" * 32})
     assert s.offboard_loss_action is AutopilotAction.LAND and s.signing_key == bytes([0xAB]) * 32
 
@@ -142,6 +143,8 @@ def test_link_section_defaults_and_values():
         ({"heartbeat_timeout_s": -1}, "link.heartbeat_timeout_s"),
         ({"signing_key_file": "/nonexistent/key"}, "cannot read"),
         ({"hearbeat_timeout_s": 3}, "unknown key"),
+        ({"link_timeout_s": 0.1}, "link.link_timeout_s"),
+        ({"link_timeout_s": "long"}, "link.link_timeout_s"),
     ],
 )
 def test_bad_link_sections(table, needle):
