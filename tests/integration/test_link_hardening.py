@@ -163,7 +163,7 @@ def test_a_flood_of_forged_messages_takes_nothing_over(tmp_path, port_block, har
     try:
         if not signed:
             log = out / "logs" / "F1.log"
-            assert _wait_for_text(log, "-> arming", h.proc, 120), "F1 never armed"
+            assert _wait_for_text(log, "-> arming", h.proc, 400), "F1 never armed"
             attacker.start()
         h.wait(600)
     finally:
@@ -225,6 +225,13 @@ def _received(sock: socket.socket) -> int:
         return n
 
 
+async def _until(predicate, timeout: float = 10.0) -> None:
+    """Until ``predicate()`` holds (a loaded machine may take a while to deliver a datagram)."""
+    async with asyncio.timeout(timeout):
+        while not predicate():
+            await asyncio.sleep(0.01)
+
+
 async def _send(sock: socket.socket, port: int, frame: bytes) -> None:
     sock.sendto(frame, ("127.0.0.1", port))
     await asyncio.sleep(0.1)
@@ -232,6 +239,7 @@ async def _send(sock: socket.socket, port: int, frame: bytes) -> None:
 
 def test_udpin_answers_only_its_autopilot_and_relatches_after_silence():
     autopilot, attacker = _udp(), _udp()
+    ap_address, attacker_address = autopilot.getsockname(), attacker.getsockname()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -239,7 +247,7 @@ def test_udpin_answers_only_its_autopilot_and_relatches_after_silence():
 
     async def scenario() -> dict:
         url = LinkUrl("udpin", "127.0.0.1", port)
-        async with MavlinkConnection(url, 3, link_timeout_s=1.0) as link:
+        async with MavlinkConnection(url, 3, link_timeout_s=2.0) as link:
             admitted: list = []
 
             async def reader():
@@ -251,18 +259,20 @@ def test_udpin_answers_only_its_autopilot_and_relatches_after_silence():
             link.send(ping)  # nobody latched: sent nowhere
             await _send(attacker, port, b"\xfd junk \x00" * 8)
             await _send(autopilot, port, _heartbeat(ap_mav, Px4Mode.OFFBOARD))
+            await _until(lambda: link.peer is not None)
             first_peer = link.peer
             for _ in range(20):
                 attacker.sendto(_heartbeat(ap_mav, Px4Mode.HOLD), ("127.0.0.1", port))
-            await asyncio.sleep(0.1)
+            await _until(lambda: link.counters.dropped.get("foreign_address", 0) >= 20)
             link.send(ping)
             result = {"first": first_peer, "admitted_before_silence": len(admitted)}
             result["autopilot_got"], result["attacker_got"] = (
                 _received(autopilot),
                 _received(attacker),
             )
-            await asyncio.sleep(1.1)  # the autopilot falls silent for the link timeout
+            await asyncio.sleep(2.1)  # the autopilot falls silent for the link timeout
             await _send(attacker, port, _heartbeat(ap_mav, Px4Mode.HOLD))
+            await _until(lambda: link.peer is not first_peer)
             link.send(ping)
             result["second"] = link.peer
             result["attacker_after"] = _received(attacker)
@@ -276,9 +286,53 @@ def test_udpin_answers_only_its_autopilot_and_relatches_after_silence():
     finally:
         autopilot.close()
         attacker.close()
-    assert r["first"].address[1] != r["second"].address[1]
+    assert r["first"].address == ap_address and r["second"].address == attacker_address
     assert r["admitted_before_silence"] == 1  # the genuine heartbeat only
     assert r["autopilot_got"] == 1 and r["attacker_got"] == 0
     assert r["dropped"]["foreign_address"] == 20 and r["dropped"]["bad_data"] >= 1
     assert r["attacker_after"] == 1  # re-latched after the silence, as documented
     assert r["modes"] == [Px4Mode.OFFBOARD, Px4Mode.HOLD]
+
+
+def test_a_clock_jump_from_the_autopilots_own_address_moves_nothing():
+    """The address filter cannot stop a forger who shares the autopilot's address (or a broken
+    autopilot): the clock rules do. Real sockets, the companion's receive task."""
+    from companion import frames
+    from companion.clock import MissionClock
+    from companion.link.px4 import Px4Autopilot
+
+    autopilot = _udp()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    mav = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
+
+    def lpn(ms: int, x: float = 0.0) -> bytes:
+        return mav.local_position_ned_encode(ms, x, 0.0, -1.0, 0.0, 0.0, 0.0).pack(mav)
+
+    async def scenario():
+        url = LinkUrl("udpin", "127.0.0.1", port)
+        async with MavlinkConnection(url, 3) as link:
+            ap = Px4Autopilot(link, 3, local_frame=frames.LocalFrame((0.0, 0.0, 0.0)))
+            clock = MissionClock(lockstep=True, start_at_autopilot_s=5.0)
+            task = asyncio.create_task(ap.receive())
+            await _send(autopilot, port, _heartbeat(mav, Px4Mode.OFFBOARD))
+            for k in range(5):
+                await _send(autopilot, port, lpn(20_000 + 20 * k))
+            await _until(lambda: ap.state is not None and ap.state.time_boot_ms == 20_080)
+            before = clock.mission_time(ap.state.time_boot_ms, 0.0)
+            await _send(autopilot, port, lpn(0xFFFFFFF0, x=30.0))
+            await _send(autopilot, port, lpn(3, x=30.0))
+            await _until(lambda: len(link.counters.dropped) >= 2)
+            after = clock.mission_time(ap.state.time_boot_ms, 0.0)
+            position = ap.state.position.copy()
+            task.cancel()
+            return before, after, position, dict(link.counters.dropped), ap.rebooted
+
+    try:
+        before, after, position, dropped, rebooted = asyncio.run(scenario())
+    finally:
+        autopilot.close()
+    assert before == after == pytest.approx(15.08)
+    assert position[1] == 0.0  # the forged x (north) = 30 m never became the state
+    assert dropped["time_forward"] == 1 and dropped["time_backward"] == 1 and not rebooted
