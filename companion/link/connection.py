@@ -155,6 +155,9 @@ class MavlinkConnection:
                 if "signature" not in str(getattr(msg, "reason", "")).lower():
                     self.counters.drop("bad_data")
                 continue  # signature failures were counted from pymavlink's tallies
+            if kind.startswith("UNKNOWN"):
+                self.counters.drop("unknown_message")  # an id we cannot check (no CRC extra)
+                continue
             if not self.latch.admit(msg, source, self.received_monotonic):
                 continue
             self.counters.received += 1

@@ -38,7 +38,8 @@ class LinkCounters:
     queue_dropped: int = 0
     """Chunks the receive queue discarded because the reader fell behind."""
     dropped: dict[str, int] = field(default_factory=dict)
-    """Refused input by reason: ``bad_data``, ``bad_signature``, ``unsigned``, ``unlatched``
+    """Refused input by reason: ``bad_data``, ``unknown_message``, ``bad_signature``,
+    ``unsigned``, ``unlatched``
     (before any autopilot was latched), ``foreign_address``/``_system``/``_component``,
     ``time_forward``, ``time_backward``, ``reordered`` (see docs/companion.md)."""
     latches: int = 0

@@ -355,3 +355,14 @@ def test_a_reboot_stops_the_mission_clock():
     assert director.mission_time() == pytest.approx(last_ms / 1000 - 5.0)
     ap.ingest(_lpn(real, 0xFFFFFFF0), AP, at=at + 4.0)  # after silence: a new timeline ...
     assert ap.rebooted and director.mission_time() is None  # ... on which nothing is flown
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_unknown_message_ids_are_dropped_even_though_pymavlink_cannot_check_them(key):
+    """pymavlink passes an id it has no CRC extra for through unchecked, signature or not."""
+    ap, real = _autopilot(key=key), _sender(key=key)
+    ap.ingest(_hb(real), AP, at=1.0)
+    frame = bytearray(_hb(_sender()))
+    frame[7:10] = (59392).to_bytes(3, "little")  # no such message in the common dialect
+    assert ap.ingest(bytes(frame), AP, at=1.1) == 0
+    assert ap.link.counters.dropped == {"unknown_message": 1}
