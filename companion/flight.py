@@ -214,8 +214,12 @@ class FlightDirector:
             t = self.mission_time() or 0.0
             mode = self.ap.telemetry.mode
             if self.phase is FlightPhase.FLYING:
-                if self.ap.rebooted:
-                    self._enter(FlightPhase.AUTOPILOT, "autopilot rebooted: mission stopped")
+                if self.ap.rebooted:  # Hold, not keep-alives: PX4 may still be in OFFBOARD
+                    held = await self.ap.set_mode(Px4Mode.HOLD)
+                    why = "handed to Hold" if held else "Hold refused"
+                    self._enter(
+                        FlightPhase.AUTOPILOT, f"autopilot rebooted: mission stopped, {why}"
+                    )
                 elif t >= self.duration_s:
                     if not self.settings.land_at_end:
                         await self._hand_over(AutopilotAction.HOLD, "mission complete")

@@ -366,3 +366,54 @@ def test_unknown_message_ids_are_dropped_even_though_pymavlink_cannot_check_them
     frame[7:10] = (59392).to_bytes(3, "little")  # no such message in the common dialect
     assert ap.ingest(bytes(frame), AP, at=1.1) == 0
     assert ap.link.counters.dropped == {"unknown_message": 1}
+
+
+def test_a_reboot_in_flight_hands_the_vehicle_to_hold_and_ends_once_landed():
+    import asyncio
+
+    from companion.clock import Pacer
+    from companion.flight import FlightDirector, FlightPhase
+    from companion.link.px4 import Px4Mode
+    from companion.settings import LinkSettings
+
+    sent = []
+
+    class Capture:
+        dropped, received_from, received_monotonic = 0, None, 0.0
+
+        def send(self, data):
+            sent.extend(mavlink.MAVLink(None).parse_buffer(data) or [])
+
+        def close(self):
+            pass
+
+    ap, real = _autopilot(timeout_s=3.0), _sender()
+    ap.link._transport = Capture()
+    ap.pacer = Pacer(lockstep=False, poll_s=0.001)
+    clock = MissionClock(lockstep=True, start_at_autopilot_s=5.0)
+    director = FlightDirector(ap, LinkSettings(), clock, duration_s=30.0, control_rate_hz=50.0)
+    _, at = _flying(ap, real)
+    director.phase = FlightPhase.FLYING
+
+    async def scenario():
+        flight = asyncio.create_task(director._fly())
+        await asyncio.sleep(0.01)
+        assert director.phase is FlightPhase.FLYING and not sent
+        ap.ingest(_lpn(real, 800), AP, at=at + 4.0)  # back at 0.8 s after 4 s of silence
+        async with asyncio.timeout(5):
+            while not any(m.get_type() == "COMMAND_LONG" for m in sent):
+                await asyncio.sleep(0.001)
+        ap.ingest(_hb(real, Px4Mode.HOLD), AP, at=at + 4.1)
+        async with asyncio.timeout(5):
+            while director.phase is not FlightPhase.AUTOPILOT:
+                await asyncio.sleep(0.001)
+        disarmed = real.heartbeat_encode(2, 12, 0x1D, Px4Mode.HOLD.custom_mode, 3).pack(real)
+        landed = real.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_ON_GROUND).pack(real)
+        ap.ingest(disarmed + landed, AP, at=at + 4.2)
+        async with asyncio.timeout(5):
+            return await flight
+
+    assert asyncio.run(scenario()) is FlightPhase.DONE
+    command = next(m for m in sent if m.get_type() == "COMMAND_LONG")
+    assert command.command == mavlink.MAV_CMD_DO_SET_MODE
+    assert (command.param2, command.param3) == Px4Mode.HOLD.value
