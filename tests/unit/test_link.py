@@ -128,6 +128,7 @@ def _link(table):
 def test_link_section_defaults_and_values():
     s = _link({})
     assert s.offboard_loss_action is AutopilotAction.HOLD and s.start is StartRule.AUTOPILOT_CLOCK
+    assert s.link_timeout_s == 5.0 and _link({"link_timeout_s": 2}).link_timeout_s == 2.0
     s = _link({"offboard_loss_action": "land", "start": "command", "signing_key": "ab" * 32})
     assert s.offboard_loss_action is AutopilotAction.LAND and s.signing_key == bytes([0xAB]) * 32
 
@@ -142,6 +143,8 @@ def test_link_section_defaults_and_values():
         ({"heartbeat_timeout_s": -1}, "link.heartbeat_timeout_s"),
         ({"signing_key_file": "/nonexistent/key"}, "cannot read"),
         ({"hearbeat_timeout_s": 3}, "unknown key"),
+        ({"link_timeout_s": 0.1}, "link.link_timeout_s"),
+        ({"link_timeout_s": "long"}, "link.link_timeout_s"),
     ],
 )
 def test_bad_link_sections(table, needle):
@@ -352,3 +355,65 @@ def test_a_reboot_stops_the_mission_clock():
     assert director.mission_time() == pytest.approx(last_ms / 1000 - 5.0)
     ap.ingest(_lpn(real, 0xFFFFFFF0), AP, at=at + 4.0)  # after silence: a new timeline ...
     assert ap.rebooted and director.mission_time() is None  # ... on which nothing is flown
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_unknown_message_ids_are_dropped_even_though_pymavlink_cannot_check_them(key):
+    """pymavlink passes an id it has no CRC extra for through unchecked, signature or not."""
+    ap, real = _autopilot(key=key), _sender(key=key)
+    ap.ingest(_hb(real), AP, at=1.0)
+    frame = bytearray(_hb(_sender()))
+    frame[7:10] = (59392).to_bytes(3, "little")  # no such message in the common dialect
+    assert ap.ingest(bytes(frame), AP, at=1.1) == 0
+    assert ap.link.counters.dropped == {"unknown_message": 1}
+
+
+def test_a_reboot_in_flight_hands_the_vehicle_to_hold_and_ends_once_landed():
+    import asyncio
+
+    from companion.clock import Pacer
+    from companion.flight import FlightDirector, FlightPhase
+    from companion.link.px4 import Px4Mode
+    from companion.settings import LinkSettings
+
+    sent = []
+
+    class Capture:
+        dropped, received_from, received_monotonic = 0, None, 0.0
+
+        def send(self, data):
+            sent.extend(mavlink.MAVLink(None).parse_buffer(data) or [])
+
+        def close(self):
+            pass
+
+    ap, real = _autopilot(timeout_s=3.0), _sender()
+    ap.link._transport = Capture()
+    ap.pacer = Pacer(lockstep=False, poll_s=0.001)
+    clock = MissionClock(lockstep=True, start_at_autopilot_s=5.0)
+    director = FlightDirector(ap, LinkSettings(), clock, duration_s=30.0, control_rate_hz=50.0)
+    _, at = _flying(ap, real)
+    director.phase = FlightPhase.FLYING
+
+    async def scenario():
+        flight = asyncio.create_task(director._fly())
+        await asyncio.sleep(0.01)
+        assert director.phase is FlightPhase.FLYING and not sent
+        ap.ingest(_lpn(real, 800), AP, at=at + 4.0)  # back at 0.8 s after 4 s of silence
+        async with asyncio.timeout(5):
+            while not any(m.get_type() == "COMMAND_LONG" for m in sent):
+                await asyncio.sleep(0.001)
+        ap.ingest(_hb(real, Px4Mode.HOLD), AP, at=at + 4.1)
+        async with asyncio.timeout(5):
+            while director.phase is not FlightPhase.AUTOPILOT:
+                await asyncio.sleep(0.001)
+        disarmed = real.heartbeat_encode(2, 12, 0x1D, Px4Mode.HOLD.custom_mode, 3).pack(real)
+        landed = real.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_ON_GROUND).pack(real)
+        ap.ingest(disarmed + landed, AP, at=at + 4.2)
+        async with asyncio.timeout(5):
+            return await flight
+
+    assert asyncio.run(scenario()) is FlightPhase.DONE
+    command = next(m for m in sent if m.get_type() == "COMMAND_LONG")
+    assert command.command == mavlink.MAV_CMD_DO_SET_MODE
+    assert (command.param2, command.param3) == Px4Mode.HOLD.value
