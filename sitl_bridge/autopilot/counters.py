@@ -45,6 +45,7 @@ PROBLEMS = frozenset(
         "command_unsupported",
         "param_refused",
         "param_unknown",
+        "param_out_of_range",
         "setpoint_unsupported",
         "mission_item_refused",
         "signing_refused",

@@ -16,6 +16,7 @@ from mavsdk.asyncio.plugins.mission import MissionAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.plugins.geofence import FenceType, GeofenceData, Point, Polygon
 from mavsdk.plugins.mission import MissionItem, MissionPlan
+from mavsdk.plugins.param import ParamError
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.autopilot import ftp
@@ -118,6 +119,13 @@ async def test_mavsdk_mission_and_geofence_transfers_return_at_once(tmp_path, br
         assert system is not None
         mission, fence, param = MissionAsync(system), GeofenceAsync(system), ParamAsync(system)
         assert await param.get_param_float("MIS_TAKEOFF_ALT") == 2.5  # the link is up
+        start = time.monotonic()
+        try:
+            await param.get_param_float("NOT_A_PARAM")
+            raise AssertionError("an unknown parameter was read")
+        except ParamError as exc:
+            times["unknown param"] = time.monotonic() - start
+            print("MAVSDK on an unknown parameter:", exc)
         empty = await _timed("download empty", mission.download_mission(), times)
         assert list(empty.mission_items) == []
         plan = MissionPlan([_waypoint(47.3978, 8.5456), _waypoint(47.3980, 8.5460)])
