@@ -417,6 +417,13 @@ class FlightDirector:
                 refusals,
                 "" if refusals == 1 else "s",
             )
+        if self.ap.mode_requests > 1 or refusals:
+            log.warning(
+                "autopilot took %s after %d requests (%s)",
+                mode.name,
+                self.ap.mode_requests + refusals,
+                "; ".join(self.ap.status_texts[-1:]) or "no reason given",
+            )
         phase = FlightPhase.LANDING if action is AutopilotAction.LAND else FlightPhase.HOLDING
         self._enter(phase, why)
 

@@ -1,9 +1,8 @@
 """PX4 on the other end of the link: its modes, its acks, its telemetry, in world ENU.
 
-Rules from a real PX4 (px4-facts): a mode change is confirmed from the HEARTBEAT, never from
-the COMMAND_ACK alone (PX4 acks DO_SET_MODE twice, ACCEPTED first, the verdict later);
-commands are retried 3 times with a 0.5 s ack timeout as MAVSDK does; INT32 parameters travel
-byte-wise in the float field.
+Rules from a real PX4 (px4-facts): a mode change is confirmed from the HEARTBEAT, never the
+COMMAND_ACK alone (PX4 acks DO_SET_MODE twice); a command is sent 3 times, 0.5 s apart, as MAVSDK
+does; handshakes are re-asked until confirmed (:mod:`.handshake`); INT32 parameters go byte-wise.
 """
 
 from __future__ import annotations
@@ -165,6 +164,7 @@ class Px4Autopilot:
         """Retry schedule of mode changes and arming ([link] handshake_*)."""
         self.param_backoff = PARAM_BACKOFF
         """Retry schedule of parameter writes and reads ([link] param_*)."""
+        self.mode_requests = 0  # DO_SET_MODEs the last set_mode sent (1: confirmed at once)
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -350,11 +350,13 @@ class Px4Autopilot:
         confirms seconds late, and a refusal (a mode not available yet) may clear."""
         main, sub = mode.value
         deadline = self.pacer.deadline(deadline_s or self.backoff.deadline_s)
+        self.mode_requests = 0
         for wait in self.backoff.waits():
             if self.telemetry.mode is mode:
                 return True
             if self.pacer.expired(deadline):
                 return False
+            self.mode_requests += 1
             await self.command(
                 mavlink.MAV_CMD_DO_SET_MODE,
                 mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -364,7 +366,7 @@ class Px4Autopilot:
             )
             if await self._wait_for(lambda: self.telemetry.mode is mode, wait, deadline):
                 return True
-        return False  # pragma: no cover (waits() never ends)
+        raise AssertionError  # waits() never ends
 
     async def arm(self, deadline_s: float | None = None) -> bool:
         return await self._arming(True, deadline_s)
@@ -387,7 +389,7 @@ class Px4Autopilot:
             # Accepted, unanswered or refused for now: watch the HEARTBEAT, then ask again.
             if await self._wait_for(lambda: self.telemetry.armed is armed, wait, deadline):
                 return True
-        return False  # pragma: no cover (waits() never ends)
+        raise AssertionError  # waits() never ends
 
     async def _wait_for(self, predicate, timeout: float, bound=None) -> bool:
         deadline = self.pacer.deadline(timeout)
@@ -406,14 +408,10 @@ class Px4Autopilot:
     async def get_param(self, name: str, backoff: Backoff | None = None) -> float | int | None:
         """PARAM_REQUEST_READ, re-sent with a growing wait until PX4 answers or the deadline."""
 
-        def request() -> None:
-            self.link.send(
-                self.link.codec.param_request_read_encode(
-                    self.target_system, self.target_component, name.encode(), -1
-                )
-            )
-
-        return await self._param_exchange(name, request, None, backoff or self.param_backoff)
+        msg = self.link.codec.param_request_read_encode(
+            self.target_system, self.target_component, name.encode(), -1
+        )
+        return await self._param_exchange(name, msg, None, backoff or self.param_backoff)
 
     async def set_param(
         self, name: str, value: float | int, backoff: Backoff | None = None
@@ -426,19 +424,16 @@ class Px4Autopilot:
         else:
             ptype, encoded = mavlink.MAV_PARAM_TYPE_REAL32, float(value)
 
-        def request() -> None:
-            self.link.send(
-                self.link.codec.param_set_encode(
-                    self.target_system, self.target_component, name.encode(), encoded, ptype
-                )
-            )
+        msg = self.link.codec.param_set_encode(
+            self.target_system, self.target_component, name.encode(), encoded, ptype
+        )
+        return await self._param_exchange(name, msg, value, backoff or self.param_backoff)
 
-        return await self._param_exchange(name, request, value, backoff or self.param_backoff)
-
-    async def _param_exchange(self, name, request, wanted, backoff: Backoff):
+    async def _param_exchange(self, name, msg, wanted, backoff: Backoff):
         queue = self._params.setdefault(name, asyncio.Queue())
         try:
-            return await param_exchange(queue, request, wanted, backoff, decode_param)
+            send = lambda: self.link.send(msg)  # noqa: E731 (re-sent as is: PX4 dedups nothing)
+            return await param_exchange(queue, send, wanted, backoff, decode_param)
         finally:
             self._params.pop(name, None)
 
