@@ -509,6 +509,7 @@ class MeshNode:
         peer.window.commit(pkt.seq)
         self._accepted += 1
         peer.received += 1
+        peer.last_mono = time.monotonic()
         if pkt.flags & HealthFlags.PRIMED:
             peer.primed_us = from_wire(pkt.mission_time)
         elif pkt.flags & HealthFlags.READY:
@@ -569,7 +570,9 @@ class MeshNode:
             if self._start_time is None:
                 self._start_time = now
             return max(0.0, now - self._start_time)
-        return mono - (peer.last_mono if last is not None else self._start_mono)
+        # before the start, announcements (counted in received) keep a neighbour from being lost
+        heard = last is not None or peer.received > 0
+        return mono - (peer.last_mono if heard else self._start_mono)
 
     def _update_losses(self) -> float | None:
         now = self._clock()

@@ -106,3 +106,27 @@ def test_local_frame_known_value():
     frame = frames.LocalFrame((1.0, 2.0, 0.0))
     # 3 m east, 1 m north and 2 m up of the origin is NED (1, 3, -2).
     np.testing.assert_allclose(frame.to_ned([4.0, 3.0, 2.0]), [1.0, 3.0, -2.0])
+
+
+def test_an_autopilot_frame_takes_heights_from_its_home_not_from_a_datum():
+    """PX4 SIH: EKF origin and home 1.4 m above the fleet file's 488 m datum, 3 m east of the
+    fleet origin; standing on its home the vehicle is at z = 0, not 1.4."""
+    from companion.frames import (
+        GeodeticOrigin,
+        autopilot_local_frame,
+        enu_to_geodetic,
+        home_mismatch,
+    )
+
+    fleet = GeodeticOrigin(47.397742, 8.545594, 488.0)
+    lla = enu_to_geodetic(fleet, [3.0, 0.0, 1.4])
+    frame = autopilot_local_frame(fleet, lla, (0.0, 0.0, 0.0))
+    on_ground = frame.to_world(np.array([0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(on_ground, [3.0, 0.0, 0.0], atol=1e-6)
+    # a home 0.5 m below the EKF origin (NED z = +0.5): 2 m up in local NED is 1.5 m above home
+    frame = autopilot_local_frame(fleet, lla, (0.0, 0.0, 0.5))
+    assert abs(frame.to_world(np.array([0.0, 0.0, -2.0]))[2] - 2.5) < 1e-9
+    horizontal, vertical = home_mismatch(fleet, lla, (3.0, 0.0, 0.0))
+    assert horizontal < 1e-6 and abs(vertical - 1.4) < 1e-6
+    horizontal, _ = home_mismatch(fleet, lla, (0.0, 4.0, 0.0))
+    assert abs(horizontal - 5.0) < 1e-6
