@@ -510,6 +510,8 @@ class MeshNode:
         self._accepted += 1
         peer.received += 1
         peer.last_mono = time.monotonic()
+        if peer.status is NeighbourStatus.LOST:  # silent before it could send: not lost now
+            peer.status = NeighbourStatus.PENDING
         if pkt.flags & HealthFlags.PRIMED:
             peer.primed_us = from_wire(pkt.mission_time)
         elif pkt.flags & HealthFlags.READY:

@@ -129,8 +129,14 @@ def test_lockstep_fleet_with_boot_and_datum_offsets(tmp_path, port_block, slow):
     if slow:
         for vid, text in logs.items():
             # PX4 refused LAND twice: the companion asked until the HEARTBEAT showed it
-            assert re.search(r"autopilot took LAND after 3 requests", text), (vid, text[-2000:])
+            took = re.search(r"autopilot took LAND after (\d+) requests", text)
+            assert took and int(took.group(1)) >= 3, (vid, text[-2000:])
             assert "done (landed and disarmed)" in text
+        stats = json.loads((out / "bridge" / "bridge_stats.json").read_text())["vehicles"]
+        for vid in IDS:
+            counters = stats[vid]["counters"] if "counters" in stats[vid] else stats[vid]
+            assert counters["land_refused"] == 2 and counters["param_echo_missed"] == 2
+            assert counters["command_delayed"] >= 3  # OFFBOARD, arm, LAND (and the re-asks)
 
 
 @pytest.mark.timeout(300)
