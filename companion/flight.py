@@ -328,8 +328,14 @@ class FlightDirector:
         if rule is StartRule.FLEET:
             await self._fleet_start()
             return
-        if rule is StartRule.AUTOPILOT_CLOCK:
+        if rule is StartRule.AUTOPILOT_CLOCK and self.pacer.lockstep:
             self.clock.start_at_autopilot_s = self.settings.start_at_s
+        elif rule is StartRule.AUTOPILOT_CLOCK:
+            # Once, now, onto the wall clock: mission time extrapolated from every late
+            # processed stamp fell ~1 s behind under a mesh flood (issue 15).
+            s = self.ap.state
+            now = self.clock.autopilot_now_s(s.time_boot_ms, s.received_monotonic)
+            self.clock.start_at_unix = time.time() + self.settings.start_at_s - now
         elif rule is StartRule.IMMEDIATE and self.pacer.lockstep:
             self.clock.start_at_autopilot_s = self.pacer.now() + lead
         elif rule is StartRule.IMMEDIATE:
@@ -495,6 +501,13 @@ class FlightDirector:
                 t.mode.name,
                 refusals,
                 "" if refusals == 1 else "s",
+            )
+        if self.ap.mode_requests > 1 or refusals:
+            log.warning(
+                "autopilot took %s after %d requests (%s)",
+                mode.name,
+                self.ap.mode_requests + refusals,
+                "; ".join(self.ap.status_texts[-1:]) or "no reason given",
             )
         phase = FlightPhase.LANDING if action is AutopilotAction.LAND else FlightPhase.HOLDING
         self._enter(phase, why)
