@@ -28,6 +28,7 @@ from companion.control.formation_containment import (
     FormationContainmentController,
 )
 from companion.control.safety import SafetyFilter, SafetyInfo
+from companion.control.step import ControlStep, StepResult
 from companion.flight import FlightDirector, FlightPhase
 from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
 from companion.mesh import HealthFlags, MeshNode, VehicleState
@@ -116,8 +117,7 @@ class ControlLoop:
         self._fresh = np.zeros(n_vehicles, dtype=bool)
         self._landed = np.zeros(n_vehicles, dtype=bool)
         self._cooperative = np.zeros(n_vehicles, dtype=bool)
-        self._own = np.array([index])
-        self._limits = controller.section.limits
+        self.pipeline = ControlStep(controller, safety, check=True)
         self._last_desired: np.ndarray | None = None
         self._degradation_landing = False
 
@@ -161,18 +161,17 @@ class ControlLoop:
             self._gather(own)
 
         output, decision, safety = None, None, None
+        acceleration, yaw_rate, command = np.zeros(3), 0.0, np.zeros(4)  # the keep-alive
         if phase is FlightPhase.FLYING and t is not None:
-            output, decision = self._fly(t, own)
-        acceleration = np.zeros(3) if output is None else output.acceleration[0]
-        yaw_rate = 0.0 if output is None else float(output.yaw_rate[0])
-        acceleration, yaw_rate = self._last_line(acceleration, yaw_rate)
-        if output is not None and self.safety is not None:
-            acceleration, safety = self._filter(t, acceleration)
+            decision = self._degradation(t, own)
+            result = self._step(t, own, decision)
+            output, safety = result.output, result.safety
+            acceleration, yaw_rate = result.acceleration[0], float(result.yaw_rate[0])
+            command = result.command[0]  # what was sent: neighbours' feed-forward, safety model
+            self._count(result)
         self.ap.send_acceleration(acceleration, yaw_rate, own.time_boot_ms)
         latency = time.monotonic() - own.received_monotonic
 
-        command = np.zeros(4) if output is None else output.command[0].copy()
-        command[:3] = acceleration  # what was sent: neighbours' feed-forward and safety model
         self._state.acceleration[self.index] = command
         if self.mesh is not None and t is not None:
             self.mesh.send(
@@ -229,48 +228,39 @@ class ControlLoop:
         s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
         self._ages[i], self._fresh[i] = 0.0, True
 
-    def _filter(self, t: float, acceleration: np.ndarray) -> tuple[np.ndarray, SafetyInfo]:
-        """Every vehicle heard within the radius, the lost ones as growing balls (docs/safety.md).
-
-        The own row's broadcast command is still last tick's (what the actuation model needs).
-        """
-        landed = self._landed.copy()
-        landed[self.index] = False
-        safe, info = self.safety.filter(
-            t,
-            self._own,
-            self._state,
-            self._ages,
-            acceleration[None, :],
-            landed=landed,
-            cooperative=self._cooperative,
-        )
-        if info.intervened[0]:
-            self.stats.safety_interventions += 1
-        if info.infeasible[0]:
-            self.stats.safety_fallbacks += 1
-        return safe[0], info
-
-    def _fly(self, t: float, own: OwnState):
-        decision = None
-        if self.policy is not None:
-            xi = (*own.position, own.yaw)
-            decision = self.policy.update(t, self._fresh, desired=self._last_desired, own=xi)
-        if decision is None or decision.action is DegradationAction.NOMINAL:
-            state = self._state
-            if decision is not None and decision.decoupled:
-                state = self.controller.at_containment_points(state, decision.decoupled)
-            output = self.controller.step(t, state, self.dt)
-            self._last_desired = output.desired[0].copy()
-            return output, decision
-        target = np.array(
-            decision.hold_target if decision.hold_target is not None else (*own.position, own.yaw)
-        )
-        output = self.controller.hold_step(self._state, target[None, :], self.dt)
+    def _degradation(self, t: float, own: OwnState) -> DegradationDecision | None:
+        """The policy's verdict (followers on a mesh); a LAND verdict is requested once."""
+        if self.policy is None:
+            return None
+        xi = (*own.position, own.yaw)
+        decision = self.policy.update(t, self._fresh, desired=self._last_desired, own=xi)
         if decision.action is DegradationAction.LAND and not self._degradation_landing:
             self._degradation_landing = True
             self.director.request(AutopilotAction.LAND)
-        return output, decision
+        return decision
+
+    def _step(self, t: float, own: OwnState, decision: DegradationDecision | None) -> StepResult:
+        """The shared pipeline (control/step.py) on the gathered state; own row is last sent."""
+        if decision is None or decision.action is DegradationAction.NOMINAL:
+            decoupled = () if decision is None else decision.decoupled
+            output = self.pipeline.law(t, self._state, self.dt, decoupled=decoupled)
+            self._last_desired = output.desired[0].copy()
+        else:
+            target = decision.hold_target
+            if target is None:
+                target = (*own.position, own.yaw)
+            output = self.pipeline.law(t, self._state, self.dt, hold=np.array(target)[None, :])
+        landed = self._landed.copy()
+        landed[self.index] = False
+        return self.pipeline.command(
+            t, output, self._state, self._ages, landed=landed, cooperative=self._cooperative
+        )
+
+    def _count(self, result: StepResult) -> None:
+        self.stats.non_finite_commands += int(result.replaced[0])
+        if result.safety is not None:
+            self.stats.safety_interventions += int(result.safety.intervened[0])
+            self.stats.safety_fallbacks += int(result.safety.infeasible[0])
 
     def _flags(self, phase: FlightPhase, decision: DegradationDecision | None) -> HealthFlags:
         t = self.ap.telemetry
@@ -319,16 +309,3 @@ class ControlLoop:
             # what was sent: the safety filter's command, not the law's
             row = dataclasses.replace(row, command=(*step.acceleration, row.command[3]))
         self.recorder.record(row)
-
-    def _last_line(self, acc: np.ndarray, yaw_rate: float) -> tuple[np.ndarray, float]:
-        """Never send NaN, inf or anything beyond the configured limits."""
-        lim = self._limits
-        if not (np.isfinite(acc).all() and np.isfinite(yaw_rate)):
-            self.stats.non_finite_commands += 1
-            return np.zeros(3), 0.0
-        acc = np.array(acc, dtype=float)
-        horizontal = float(np.hypot(acc[0], acc[1]))
-        if horizontal > lim.max_acc_xy_m_s2:
-            acc[:2] *= lim.max_acc_xy_m_s2 / horizontal
-        acc[2] = min(max(acc[2], -lim.max_acc_down_m_s2), lim.max_acc_up_m_s2)
-        return acc, min(max(yaw_rate, -lim.max_yaw_rate_rad_s), lim.max_yaw_rate_rad_s)

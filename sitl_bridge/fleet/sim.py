@@ -19,6 +19,7 @@ import numpy as np
 from companion.config import ConfigError, ControllerKind, FleetConfig, build_graph, build_mission
 from companion.control.formation_containment import FleetState, FormationContainmentController
 from companion.control.safety import FilterKind, SafetyFilter, parse_safety_section
+from companion.control.step import ControlStep
 from sitl_bridge.config import PlantKind, SimulationConfig
 from sitl_bridge.fleet.record import FlightRecord
 from sitl_bridge.world import build_plant, build_wind
@@ -91,6 +92,7 @@ def simulate(
     mission = build_mission(config)
     controller = FormationContainmentController(graph, mission, section, kind=kind)
     safety = build_safety_filter(config)
+    pipeline = ControlStep(controller, safety, check=False)
     plant = build_plant(config, sim, plant_kind)
     wind = build_wind(config, sim)
     rng = np.random.default_rng(sim.sim.seed)
@@ -108,7 +110,6 @@ def simulate(
     plant.armed = np.ones(n, dtype=bool)
     noise = sim.sim.state_noise_m
     has_tilt = hasattr(plant, "tilt")
-    agents = np.arange(n)
     # The filter sees what a companion hears: every state one control step old (the mesh
     # delivers the previous tick's packets), aged dt. With fresh states it would certify less
     # than a real fleet needs and the sim would flatter it (docs/safety.md).
@@ -126,16 +127,14 @@ def simulate(
         state.yaw[...] = plant.yaw
         state.yaw_rate[...] = plant.yaw_rate
         state.acceleration[...] = broadcast
-        out = controller.step(t, state, dt)
-        acceleration, command = out.acceleration, out.command
+        out = pipeline.law(t, state, dt)
         if safety is not None:
             if first:
                 heard.assign(state)
                 first = False
             heard.acceleration[...] = broadcast
-            acceleration, info = safety.filter(t, agents, heard, ages, out.acceleration)
-            command = out.command.copy()
-            command[:, :3] = acceleration
+        step = pipeline.command(t, out, heard, ages)
+        acceleration, command, info = step.acceleration, step.command, step.safety
         broadcast[...] = command
         if safety is not None:
             heard.assign(state)
