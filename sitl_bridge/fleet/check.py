@@ -30,7 +30,7 @@ def check_config(config: FleetConfig) -> tuple[SimulationConfig, list[str]]:
     from companion.mesh.settings import parse_mesh_section
     from companion.recorder import parse_recorder_section
     from companion.settings import parse_link_section
-    from sitl_bridge.fleet.sweep_config import parse_sweep_section
+    from sitl_bridge.fleet.sweep.config import parse_sweep_section
 
     parse_link_section(config)
     parse_mesh_section(config)

@@ -175,7 +175,7 @@ def _compare(args) -> int:
 
 
 def _sweep(args) -> int:
-    from sitl_bridge.fleet.sweep import run_sweep
+    from sitl_bridge.fleet.sweep.study import run_sweep
 
     if args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")

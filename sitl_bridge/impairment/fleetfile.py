@@ -68,7 +68,7 @@ def derive_fleet(topo: MeshTopology, data: dict, base_dir: Path | None = None) -
 
 def write_fleet_file(topo: MeshTopology, source: Path | dict, target: Path) -> Path:
     """Derive from a fleet file (or its parsed dict) and write it to ``target``."""
-    from sitl_bridge.fleet.sweep_toml import dumps
+    from sitl_bridge.fleet.sweep.toml import dumps
 
     if isinstance(source, dict):
         data, base, origin = source, None, "a generated fleet"

@@ -21,7 +21,7 @@ import numpy as np
 
 from companion.recorder import read_flight_log
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, _latest_time, run_processes, start_run
-from sitl_bridge.fleet.sweep_toml import dumps
+from sitl_bridge.fleet.sweep.toml import dumps
 
 PORT_RANGE = (25000, 29999)
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -68,7 +68,7 @@ from companion.mesh.packet import PacketCodec, VehicleState
 from companion.mesh.settings import parse_mesh_section
 from companion.recorder import read_flight_log
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run, teardown
-from sitl_bridge.fleet.sweep_toml import dumps
+from sitl_bridge.fleet.sweep.toml import dumps
 from tests.conftest import minimal_fleet
 from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
 

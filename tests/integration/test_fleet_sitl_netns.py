@@ -24,7 +24,7 @@ import pytest
 
 from companion.config import load_fleet_config
 from sitl_bridge.fleet.sitl import ports_in_use
-from sitl_bridge.fleet.sweep_toml import dumps
+from sitl_bridge.fleet.sweep.toml import dumps
 from sitl_bridge.impairment import find
 from sitl_bridge.impairment.processes import running
 from tests.conftest import REPO, minimal_fleet

@@ -10,10 +10,10 @@ import pytest
 
 from companion.config import ConfigError, build_graph, load_fleet_config, parse_fleet_config
 from companion.control.safety import parse_safety_section
-from sitl_bridge.fleet.sweep_config import SweepSettings, Topology, parse_sweep_section
-from sitl_bridge.fleet.sweep_draw import ARMS, arm_table, draw_scenario
-from sitl_bridge.fleet.sweep_stats import arm_summary, clopper_pearson, paired_costs
-from sitl_bridge.fleet.sweep_toml import dumps
+from sitl_bridge.fleet.sweep.config import SweepSettings, Topology, parse_sweep_section
+from sitl_bridge.fleet.sweep.draw import ARMS, arm_table, draw_scenario
+from sitl_bridge.fleet.sweep.stats import arm_summary, clopper_pearson, paired_costs
+from sitl_bridge.fleet.sweep.toml import dumps
 from tests.conftest import PAPER, minimal_fleet
 
 

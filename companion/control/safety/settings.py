@@ -3,7 +3,7 @@
 Every vehicle of a fleet reads the same file, so every vehicle runs the same filter with the same
 margins; that is what lets a pair split the responsibility for staying apart (see
 ``docs/safety.md``). ``[safety.sweep]`` belongs to the Monte Carlo study and is validated by
-``sitl_bridge.fleet.sweep_config``; it is only skipped here.
+``sitl_bridge.fleet.sweep.config``; it is only skipped here.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def parse_safety_section(config: FleetConfig) -> SafetySettings:
         polygon_sides=r.integer("polygon_sides", d.polygon_sides, minimum=8, maximum=64),
     )
     if r.has("sweep"):
-        r.raw("sweep")  # the Monte Carlo study's own table (sitl_bridge.fleet.sweep_config)
+        r.raw("sweep")  # the Monte Carlo study's own table (sitl_bridge.fleet.sweep.config)
     r.done()
     floor = config.fleet.safety_distance_m + out.margin_m
     if out.radius_m <= floor:

@@ -25,12 +25,12 @@ from companion.config import ConfigError, load_fleet_config
 from companion.control.safety import parse_safety_section
 from sitl_bridge.fleet.progress import ProgressBar
 from sitl_bridge.fleet.rundir import _jsonable
-from sitl_bridge.fleet.sweep_config import SweepSettings, parse_sweep_section
-from sitl_bridge.fleet.sweep_draw import ARMS, arm_table, draw_scenario
-from sitl_bridge.fleet.sweep_report import write_outputs
-from sitl_bridge.fleet.sweep_run import run_one
-from sitl_bridge.fleet.sweep_stats import arm_summary, paired_costs
-from sitl_bridge.fleet.sweep_toml import dumps
+from sitl_bridge.fleet.sweep.config import SweepSettings, parse_sweep_section
+from sitl_bridge.fleet.sweep.draw import ARMS, arm_table, draw_scenario
+from sitl_bridge.fleet.sweep.report import write_outputs
+from sitl_bridge.fleet.sweep.run import run_one
+from sitl_bridge.fleet.sweep.stats import arm_summary, paired_costs
+from sitl_bridge.fleet.sweep.toml import dumps
 
 
 class RunCounter(ProgressBar):

@@ -14,7 +14,7 @@ import numpy as np
 
 from companion.config import ConfigError, FleetConfig
 from companion.control.graph import InteractionGraph
-from sitl_bridge.fleet.sweep_config import LeaderStart, SweepSettings, Topology
+from sitl_bridge.fleet.sweep.config import LeaderStart, SweepSettings, Topology
 
 ARMS = {
     "plain": {"collision_avoidance": False, "filter": "off"},
