@@ -31,7 +31,7 @@ from companion.config import (
     load_fleet_config,
 )
 from companion.control.formation_containment import FormationContainmentController
-from companion.control.safety import SafetyFilter, parse_safety_section
+from companion.control.safety import SafetyFilter
 from companion.flight import FlightDirector, FlightError, FlightPhase, TakeoverRefused
 from companion.frames import LocalFrame
 from companion.link.connection import MavlinkConnection
@@ -41,6 +41,7 @@ from companion.loop import ControlLoop
 from companion.mesh import DegradationPolicy, MeshNode
 from companion.mesh.settings import MeshSettings, parse_mesh_section
 from companion.recorder import FlightRecorder, parse_recorder_section
+from companion.safety_settings import parse_safety_section
 from companion.settings import (
     AutopilotAction,
     LinkSettings,

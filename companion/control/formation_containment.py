@@ -17,14 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config.schema import (
+from companion.control.graph import InteractionGraph
+from companion.control.limits import CommandLimiter
+from companion.control.mission import Mission
+from companion.control.settings import (
     ControllerKind,
     ControllerSection,
     NeighbourFeedforward,
 )
-from companion.control.graph import InteractionGraph
-from companion.control.limits import CommandLimiter
-from companion.control.mission import Mission
 from companion.control.sliding import SlidingLaw, make_law
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.config.schema import CommandLimits
+from companion.control.settings import CommandLimits
 
 
 class CommandLimiter:

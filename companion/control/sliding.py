@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.config.schema import (
+from companion.control.settings import (
     AsmcGains,
     ControllerKind,
     ControllerSection,

@@ -21,13 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config.schema import CommandLimits
 from companion.control.formation_containment import (
     ControlOutput,
     FleetState,
     FormationContainmentController,
 )
 from companion.control.safety.filter import SafetyFilter, SafetyInfo
+from companion.control.settings import CommandLimits
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,9 @@ import numpy as np
 
 from companion.config import ConfigError, ControllerKind, FleetConfig, build_graph, build_mission
 from companion.control.formation_containment import FleetState, FormationContainmentController
-from companion.control.safety import FilterKind, SafetyFilter, parse_safety_section
+from companion.control.safety import FilterKind, SafetyFilter
 from companion.control.step import ControlStep
+from companion.safety_settings import parse_safety_section
 from sitl_bridge.config import PlantKind, SimulationConfig
 from sitl_bridge.fleet.record import FlightRecord
 from sitl_bridge.world import build_plant, build_wind

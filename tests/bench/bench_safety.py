@@ -12,7 +12,8 @@ import numpy as np
 
 from companion.config import load_fleet_config
 from companion.control.formation_containment import FleetState
-from companion.control.safety import SafetyFilter, parse_safety_section
+from companion.control.safety import SafetyFilter
+from companion.safety_settings import parse_safety_section
 from sitl_bridge.fleet.sweep.study import run_sweep
 from sitl_bridge.vehicle.plant import warm_up
 from tests.bench.machine import describe

@@ -31,8 +31,8 @@ import numpy as np
 import pytest
 
 from companion.config import load_fleet_config
-from companion.control.safety import parse_safety_section
 from companion.control.safety.barrier import silent_reach
+from companion.safety_settings import parse_safety_section
 from sitl_bridge.fleet.sweep.toml import dumps
 from tests.conftest import REPO, minimal_fleet
 

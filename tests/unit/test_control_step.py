@@ -7,8 +7,9 @@ import pytest
 
 from companion.config import build_graph, build_mission, load_fleet_config
 from companion.control.formation_containment import FleetState, FormationContainmentController
-from companion.control.safety import SafetyFilter, parse_safety_section
+from companion.control.safety import SafetyFilter
 from companion.control.step import ControlStep, last_line
+from companion.safety_settings import parse_safety_section
 from tests.conftest import PAPER
 
 

@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from companion.config import parse_fleet_config
 from companion.config.schema import CommandLimits
 from companion.control.formation_containment import FleetState
-from companion.control.safety import SafetyFilter, SafetySettings, parse_safety_section
+from companion.control.safety import SafetyFilter, SafetySettings
+from companion.safety_settings import parse_safety_section
 from tests.conftest import minimal_fleet
 
 LIMITS = CommandLimits()

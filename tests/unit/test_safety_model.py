@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.config import ConfigError, parse_fleet_config
-from companion.control.safety import FilterKind, SafetySettings, parse_safety_section
+from companion.control.safety import FilterKind, SafetySettings
 from companion.control.safety.lag import ActuationModel
+from companion.safety_settings import parse_safety_section
 from tests.conftest import minimal_fleet
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from companion.config import ConfigError, build_graph, load_fleet_config, parse_fleet_config
-from companion.control.safety import parse_safety_section
+from companion.safety_settings import parse_safety_section
 from sitl_bridge.fleet.sweep.config import SweepSettings, Topology, parse_sweep_section
 from sitl_bridge.fleet.sweep.draw import ARMS, arm_table, draw_scenario
 from sitl_bridge.fleet.sweep.stats import arm_summary, clopper_pearson, paired_costs

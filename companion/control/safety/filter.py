@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config.schema import CommandLimits
 from companion.control.formation_containment import FleetState
 from companion.control.safety.barrier import Fleet, PairRows, pair_rows
 from companion.control.safety.lag import ActuationModel
 from companion.control.safety.qp import LimitPolytope
 from companion.control.safety.settings import SafetySettings
+from companion.control.settings import CommandLimits
 
 VIOLATION_TOL = 1e-9
 """A row counts as violated by the nominal command only beyond this, m/s^2."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import daqp
 import numpy as np
 
-from companion.config.schema import CommandLimits
+from companion.control.settings import CommandLimits
 
 _NO_BOUND = -1e30
 _H = np.eye(3)

@@ -22,7 +22,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from companion.config import ConfigError, load_fleet_config
-from companion.control.safety import parse_safety_section
+from companion.safety_settings import parse_safety_section
 from sitl_bridge.fleet.progress import ProgressBar
 from sitl_bridge.fleet.rundir import _jsonable
 from sitl_bridge.fleet.sweep.config import SweepSettings, parse_sweep_section
