@@ -16,12 +16,11 @@ from sitl_bridge.flight_control.params import (
     COL_YAW_P,
     COL_YAW_WEIGHT,
 )
+from sitl_bridge.jit import JIT
 from sitl_bridge.vehicle.dynamics import rotation_matrix
 
-_JIT = {"cache": True, "error_model": "numpy"}
 
-
-@njit(**_JIT)
+@njit(**JIT)
 def quat_multiply(aw, ax, ay, az, bw, bx, by, bz):
     """Hamilton product a ⊗ b of (w, x, y, z) quaternions given as scalars."""
     return (
@@ -32,7 +31,7 @@ def quat_multiply(aw, ax, ay, az, bw, bx, by, bz):
     )
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def quat_from_matrix(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     """Unit quaternion (w ≥ 0) of a rotation matrix, branching on the largest diagonal term."""
     trace = m00 + m11 + m22
@@ -53,7 +52,7 @@ def quat_from_matrix(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     return w, x, y, z
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def thrust_to_attitude(tx, ty, tz, yaw):
     """Attitude whose body z is along the thrust vector (ENU) and whose heading is ``yaw``.
 
@@ -77,7 +76,7 @@ def thrust_to_attitude(tx, ty, tz, yaw):
     return quat_from_matrix(xx, yx, zx, xy, yy, zy, xz, yz, zz)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def attitude_control(q, qd, yaw_rate_ff, fp):
     """Body-rate setpoint (rad/s, FLU) that drives attitude ``q`` to ``qd`` (arrays of 4).
 

@@ -23,10 +23,10 @@ import math
 
 from numba import njit
 
-_JIT = {"cache": True, "error_model": "numpy", "inline": "always"}
+from sitl_bridge.jit import JIT_INLINE
 
 
-@njit(**_JIT)
+@njit(**JIT_INLINE)
 def _yaw_share(level, yaw, f_min, f_max, share):
     """min(share, largest k ∈ [0, 1] with level + k·yaw inside [f_min, f_max])."""
     if level + yaw > f_max:
@@ -36,7 +36,7 @@ def _yaw_share(level, yaw, f_min, f_max, share):
     return share
 
 
-@njit(**_JIT)
+@njit(**JIT_INLINE)
 def mix_quad_x(collective, tau_x, tau_y, tau_z, f_min, f_max, arm, kappa):
     """Per-motor thrusts (F0, F1, F2, F3) N, then saturation signs (roll, pitch, yaw).
 
@@ -79,7 +79,7 @@ def mix_quad_x(collective, tau_x, tau_y, tau_z, f_min, f_max, arm, kappa):
     )
 
 
-@njit(**_JIT)
+@njit(**JIT_INLINE)
 def rotor_speed_for_thrust(force, kf):
     """Rotor speed command Ω = √(F / k_f), rad/s."""
     return math.sqrt(max(force, 0.0) / kf)

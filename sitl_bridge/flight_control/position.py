@@ -32,6 +32,7 @@ from sitl_bridge.flight_control.params import (
     COL_Z_VEL_MAX_UP,
     COL_Z_VEL_P,
 )
+from sitl_bridge.jit import JIT
 
 SP_POS = 0
 SP_VEL = 3
@@ -41,10 +42,9 @@ SP_YAW_RATE = 10
 SETPOINT_SIZE = 11
 
 _MAX_TILT_RAD = math.radians(89.0)
-_JIT = {"cache": True, "error_model": "numpy"}
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def setpoint_is_complete(sp):
     """True when every axis has a position, velocity or acceleration (PX4's validity check)."""
     for axis in range(3):
@@ -57,7 +57,7 @@ def setpoint_is_complete(sp):
     return True
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _velocity_setpoint(pos_sp, vel_ff, pos, gain):
     """Velocity demanded on one axis: P on position plus feed-forward, or the velocity, or NaN."""
     if math.isfinite(pos_sp):
@@ -65,12 +65,12 @@ def _velocity_setpoint(pos_sp, vel_ff, pos, gain):
     return vel_ff
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _finite_or_zero(value):
     return value if math.isfinite(value) else 0.0
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def acceleration_to_thrust(ax, ay, az, hover, thr_min, thr_max, tilt_max, g):
     """Normalised thrust vector (world ENU) that produces acceleration (ax, ay, az).
 
@@ -104,7 +104,7 @@ def acceleration_to_thrust(ax, ay, az, hover, thr_min, thr_max, tilt_max, g):
     return tx, ty, tz
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt):
     """One 100 Hz update of the PX4-like cascade; returns the normalised thrust vector (ENU).
 

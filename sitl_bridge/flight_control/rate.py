@@ -13,11 +13,10 @@ from __future__ import annotations
 from numba import njit
 
 from sitl_bridge.flight_control.params import COL_RATE_GAINS, COL_RATE_INT_LIM
+from sitl_bridge.jit import JIT_INLINE
 
-_JIT = {"cache": True, "error_model": "numpy", "inline": "always"}
 
-
-@njit(**_JIT)
+@njit(**JIT_INLINE)
 def axis_rate_pid(error, rate_change, integral, saturation, kp, ki, kd, int_limit, dt):
     """(angular-acceleration demand, updated integral) of one axis.
 
@@ -31,7 +30,7 @@ def axis_rate_pid(error, rate_change, integral, saturation, kp, ki, kd, int_limi
     return accel, integral
 
 
-@njit(**_JIT)
+@njit(**JIT_INLINE)
 def rate_control(rate, rate_sp, rate_change, integral, saturation, fp, inertia, dt):
     """Torque (τx, τy, τz) N m, body FLU, and the three updated integrals (rad/s²).
 

@@ -18,6 +18,7 @@ import math
 
 from numba import njit
 
+from sitl_bridge.jit import JIT, JIT_INLINE
 from sitl_bridge.vehicle.params import (
     IDX_ARM_MOMENT,
     IDX_G,
@@ -41,12 +42,8 @@ QUAT = 6
 RATE = 10
 ROTOR = 13
 
-_JIT = {"cache": True, "error_model": "numpy"}
-# Small leaf functions are inlined at numba-IR level: a 4x speed-up of RK4 measured on this kernel.
-_JIT_INLINE = {**_JIT, "inline": "always"}
 
-
-@njit(**_JIT_INLINE)
+@njit(**JIT_INLINE)
 def rotation_matrix(qw, qx, qy, qz):
     """Body → world rotation matrix of a unit quaternion, row-major as a 9-tuple."""
     return (
@@ -62,19 +59,19 @@ def rotation_matrix(qw, qx, qy, qz):
     )
 
 
-@njit(**_JIT_INLINE)
+@njit(**JIT_INLINE)
 def yaw_of(qw, qx, qy, qz):
     """Heading (ZYX yaw) of a body → world quaternion, rad, counter-clockwise from world x."""
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
-@njit(**_JIT_INLINE)
+@njit(**JIT_INLINE)
 def rotor_thrust(omega, kf):
     """k_f Ω² with the sign of Ω (rotors never reverse here, but keep it odd and smooth)."""
     return kf * omega * abs(omega)
 
 
-@njit(**_JIT_INLINE)
+@njit(**JIT_INLINE)
 def state_derivative(x, cmd0, cmd1, cmd2, cmd3, wind_x, wind_y, wind_z, vp, dx):
     """Write ẋ of state ``x`` into ``dx`` for rotor speed commands and wind (ENU, m/s).
 
@@ -143,7 +140,7 @@ def state_derivative(x, cmd0, cmd1, cmd2, cmd3, wind_x, wind_y, wind_z, vp, dx):
     dx[RATE + 2] = (tau_z - (p * ly - q * lx)) / jzz
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def rk4_step(x, cmd0, cmd1, cmd2, cmd3, wind_x, wind_y, wind_z, vp, h, k, tmp, acc):
     """Advance ``x`` by ``h`` s, rotor commands and wind held; k, tmp, acc: 17-float scratch.
 
@@ -173,7 +170,7 @@ def rk4_step(x, cmd0, cmd1, cmd2, cmd3, wind_x, wind_y, wind_z, vp, h, k, tmp, a
         x[j] *= inv_norm
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def vertical_thrust(x, vp):
     """World-z component of the rotor thrust of state ``x``, N."""
     kf = vp[IDX_KF]
@@ -184,7 +181,7 @@ def vertical_thrust(x, vp):
     return thrust * (1.0 - 2.0 * (qx * qx + qy * qy))
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def ground_contact(x, vp, h, x_before, y_before, vx_before, vy_before):
     """Keep ``x`` above the ground plane z = 0 after a step of ``h`` s; True while resting on it.
 

@@ -15,6 +15,7 @@ import sys
 from numba import njit
 from numba.core.dispatcher import Dispatcher
 
+from sitl_bridge import jit
 from sitl_bridge.flight_control import attitude, mixer, position, rate
 from sitl_bridge.flight_control import params as flight_params
 from sitl_bridge.flight_control.attitude import attitude_control, thrust_to_attitude
@@ -32,6 +33,7 @@ from sitl_bridge.flight_control.position import (
     setpoint_is_complete,
 )
 from sitl_bridge.flight_control.rate import rate_control
+from sitl_bridge.jit import JIT
 from sitl_bridge.vehicle import dynamics
 from sitl_bridge.vehicle import params as vehicle_params
 from sitl_bridge.vehicle.dynamics import (
@@ -87,15 +89,14 @@ OUT_SIZE = 11
 _YAW_LEAD_MAX = 0.5
 _TAKEOFF_ACCEL = 0.5
 _LANDED_SPEED = 0.1
-_JIT = {"cache": True, "error_model": "numpy"}
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _wrap(angle):
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _reset_controller(x, c):
     """Forget integrators, filters and captured holds; aim at the current attitude, zero thrust."""
     for j in range(CTRL_SIZE):
@@ -104,7 +105,7 @@ def _reset_controller(x, c):
         c[C_Q_SP + j] = x[QUAT + j]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _resolve_yaw(sp, c, yaw_now, dt):
     """(yaw setpoint, world yaw-rate feed-forward) from the yaw/yaw-rate fields (module doc)."""
     yaw, yaw_rate = sp[SP_YAW], sp[SP_YAW_RATE]
@@ -124,7 +125,7 @@ def _resolve_yaw(sp, c, yaw_now, dt):
     return c[C_YAW_SP], 0.0
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _outer_loop(x, c, sp, fp, vp, landed, dt):
     """100 Hz: setpoint resolution, position/velocity control, thrust vector → attitude setpoint."""
     g = vp[IDX_G]
@@ -179,7 +180,7 @@ def _outer_loop(x, c, sp, fp, vp, landed, dt):
     c[C_YAW_FF] = yaw_ff
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _attitude_loop(x, c, fp):
     """250 Hz: attitude setpoint → body-rate setpoint."""
     p_sp, q_sp, r_sp = attitude_control(x[QUAT : QUAT + 4], c[C_Q_SP : C_Q_SP + 4], c[C_YAW_FF], fp)
@@ -188,7 +189,7 @@ def _attitude_loop(x, c, fp):
     c[C_RATE_SP + 2] = r_sp
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _inner_loop(x, c, fp, vp, landed, h):
     """Physics rate: rate PID → mixer → rotor-speed commands (scalar core, see ``rate``)."""
     if landed:
@@ -232,7 +233,7 @@ def _inner_loop(x, c, fp, vp, landed, h):
     c[C_OMEGA_CMD + 3] = rotor_speed_for_thrust(f3, kf)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _write_outputs(x, o, vp):
     kf = vp[IDX_KF]
     total = 0.0
@@ -247,7 +248,7 @@ def _write_outputs(x, o, vp):
     o[O_TILT] = math.acos(min(max(r[8], -1.0), 1.0))
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def fleet_step(
     state,
     ctrl,
@@ -325,7 +326,7 @@ def _flush_stale_kernel_caches() -> None:
     """
     modules = (
         vehicle_params, dynamics, flight_params, position, attitude, rate, mixer,
-        sys.modules[__name__],
+        jit, sys.modules[__name__],
     )  # fmt: skip
     try:
         newest = max(os.path.getmtime(module.__file__) for module in modules)
