@@ -17,7 +17,7 @@ from sitl_bridge.flight_control.params import (
     COL_YAW_WEIGHT,
 )
 from sitl_bridge.jit import JIT
-from sitl_bridge.vehicle.dynamics import rotation_matrix
+from sitl_bridge.rotation import rotation_matrix
 
 
 @njit(**JIT)

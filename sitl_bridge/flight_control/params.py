@@ -19,10 +19,16 @@ from __future__ import annotations
 import math
 from dataclasses import astuple, dataclass, fields, replace
 from types import MappingProxyType
+from typing import Protocol
 
 import numpy as np
 
-from sitl_bridge.vehicle.params import QuadrotorParams
+
+class Airframe(Protocol):
+    """What the cascade needs of the airframe it flies (``QuadrotorParams`` provides it)."""
+
+    @property
+    def hover_thrust_fraction(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -106,13 +112,13 @@ class FlightControlParams:
     yaw_rate_int_lim: float = 20.0
     """MC_YR_INT_LIM, SI: yaw-rate integrator limit, rad/s²."""
 
-    def resolved(self, vehicle: QuadrotorParams) -> FlightControlParams:
+    def resolved(self, vehicle: Airframe) -> FlightControlParams:
         """A copy with MPC_THR_HOVER filled in from ``vehicle`` when it is NaN."""
         if math.isnan(self.thr_hover):
             return replace(self, thr_hover=vehicle.hover_thrust_fraction)
         return self
 
-    def as_array(self, vehicle: QuadrotorParams) -> np.ndarray:
+    def as_array(self, vehicle: Airframe) -> np.ndarray:
         """Flat float64 row in ``COL_*`` order, MPC_THR_HOVER resolved against ``vehicle``."""
         return np.array(astuple(self.resolved(vehicle)), dtype=np.float64)
 

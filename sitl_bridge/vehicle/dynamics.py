@@ -19,6 +19,7 @@ import math
 from numba import njit
 
 from sitl_bridge.jit import JIT, JIT_INLINE
+from sitl_bridge.rotation import rotation_matrix
 from sitl_bridge.vehicle.params import (
     IDX_ARM_MOMENT,
     IDX_G,
@@ -41,22 +42,6 @@ VEL = 3
 QUAT = 6
 RATE = 10
 ROTOR = 13
-
-
-@njit(**JIT_INLINE)
-def rotation_matrix(qw, qx, qy, qz):
-    """Body → world rotation matrix of a unit quaternion, row-major as a 9-tuple."""
-    return (
-        1.0 - 2.0 * (qy * qy + qz * qz),
-        2.0 * (qx * qy - qw * qz),
-        2.0 * (qx * qz + qw * qy),
-        2.0 * (qx * qy + qw * qz),
-        1.0 - 2.0 * (qx * qx + qz * qz),
-        2.0 * (qy * qz - qw * qx),
-        2.0 * (qx * qz - qw * qy),
-        2.0 * (qy * qz + qw * qx),
-        1.0 - 2.0 * (qx * qx + qy * qy),
-    )
 
 
 @njit(**JIT_INLINE)

@@ -15,7 +15,7 @@ import sys
 from numba import njit
 from numba.core.dispatcher import Dispatcher
 
-from sitl_bridge import jit
+from sitl_bridge import jit, rotation
 from sitl_bridge.flight_control import attitude, mixer, position, rate
 from sitl_bridge.flight_control import params as flight_params
 from sitl_bridge.flight_control.attitude import attitude_control, thrust_to_attitude
@@ -326,7 +326,7 @@ def _flush_stale_kernel_caches() -> None:
     """
     modules = (
         vehicle_params, dynamics, flight_params, position, attitude, rate, mixer,
-        jit, sys.modules[__name__],
+        rotation, jit, sys.modules[__name__],
     )  # fmt: skip
     try:
         newest = max(os.path.getmtime(module.__file__) for module in modules)
