@@ -18,24 +18,43 @@ from __future__ import annotations
 import copy
 import tomllib
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 from urllib.parse import urlsplit, urlunsplit
 
 from companion.config import ConfigError, parse_fleet_config
 from companion.link.url import LinkError, parse_link_url
 from companion.mesh import parse_mesh_section
 from sitl_bridge.config import load_simulation_config
+from sitl_bridge.impairment.impair import Impairment
 from sitl_bridge.impairment.system import ImpairmentError
 
-if TYPE_CHECKING:
-    from sitl_bridge.impairment.topology import MeshTopology
+
+class TopologyView(Protocol):
+    """What a fleet file needs to know of the namespaces it is derived for.
+
+    :class:`sitl_bridge.impairment.topology.MeshTopology` provides it; the topology writes its
+    fleet files through this module, never the other way round (no import cycle).
+    """
+
+    vehicles: tuple[str, ...]
+    impairment: Impairment
+    autopilot_link: bool
+    run_id: str | None
+    mesh_net: Any
+
+    def mesh_ip(self, vehicle: str | int) -> str: ...
+    def autopilot_ip(self, vehicle: str | int) -> str: ...
+    def root_ip(self, vehicle: str | int) -> str: ...
+    @property
+    def host_address(self) -> str: ...
+
 
 PATH_KEYS = {"key_file", "password_file", "ca_file", "cert_file", "signing_key_file"}
 _LOOPBACK = {"127.0.0.1", "localhost", "::1"}
 _BRIDGE_BASE_PORT = 14580  # SitlSection.bind_base_port's default (PX4 SITL's)
 
 
-def derive_fleet(topo: MeshTopology, data: dict, base_dir: Path | None = None) -> dict:
+def derive_fleet(topo: TopologyView, data: dict, base_dir: Path | None = None) -> dict:
     """A copy of ``data`` (a parsed fleet TOML) for ``topo``; raises one-line errors."""
     data = copy.deepcopy(data)
     try:
@@ -66,7 +85,7 @@ def derive_fleet(topo: MeshTopology, data: dict, base_dir: Path | None = None) -
     return data
 
 
-def write_fleet_file(topo: MeshTopology, source: Path | dict, target: Path) -> Path:
+def write_fleet_file(topo: TopologyView, source: Path | dict, target: Path) -> Path:
     """Derive from a fleet file (or its parsed dict) and write it to ``target``."""
     from sitl_bridge.fleet.sweep.toml import dumps
 
@@ -85,7 +104,7 @@ def write_fleet_file(topo: MeshTopology, source: Path | dict, target: Path) -> P
     return target
 
 
-def _autopilot(topo: MeshTopology, data: dict, raw: dict, vid: str, k: int, url_text: str) -> None:
+def _autopilot(topo: TopologyView, data: dict, raw: dict, vid: str, k: int, url_text: str) -> None:
     try:
         url = parse_link_url(url_text)
     except LinkError as exc:

@@ -27,7 +27,7 @@ from typing import Any
 
 from companion.config import FleetConfig
 from companion.mesh import parse_mesh_section
-from sitl_bridge.impairment import addressing, cleanup, names
+from sitl_bridge.impairment import addressing, cleanup, fleetfile, names
 from sitl_bridge.impairment.impair import (
     MESH_IF,
     NFT_TABLE,
@@ -324,15 +324,11 @@ class MeshTopology:
     # -- fleet files ---------------------------------------------------------------------------
 
     def derive_fleet(self, data: dict, base_dir: Path | None = None) -> dict:
-        from sitl_bridge.impairment.fleetfile import derive_fleet
-
-        return derive_fleet(self, data, base_dir)
+        return fleetfile.derive_fleet(self, data, base_dir)
 
     def write_fleet_file(self, source: Path | dict, target: Path) -> Path:
         """Write the fleet file for this topology (see :mod:`sitl_bridge.impairment.fleetfile`)."""
-        from sitl_bridge.impairment.fleetfile import write_fleet_file
-
-        return write_fleet_file(self, source, target)
+        return fleetfile.write_fleet_file(self, source, target)
 
     @contextlib.contextmanager
     def inside(self, vehicle: str | int):
