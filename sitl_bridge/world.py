@@ -11,6 +11,7 @@ import numpy as np
 
 from companion.config import FleetConfig
 from sitl_bridge.config import PlantKind, SimulationConfig, WindModel
+from sitl_bridge.vehicle.contract import Plant
 from sitl_bridge.vehicle.params import QuadrotorParams
 from sitl_bridge.wind.field import CalmAir, VonKarmanWind, WindField
 from sitl_bridge.wind.mil_spec import mean_wind_speed, turbulence_at, w20_for
@@ -20,10 +21,17 @@ def airframe(sim: SimulationConfig) -> QuadrotorParams:
     return QuadrotorParams(**sim.airframe)
 
 
-def build_plant(config: FleetConfig, sim: SimulationConfig, plant: PlantKind | None = None):
-    """A plant for every vehicle of the fleet, reset to the configured initial states."""
+def build_plant(
+    config: FleetConfig, sim: SimulationConfig, plant: PlantKind | None = None
+) -> Plant:
+    """A plant for every vehicle of the fleet, reset to the configured initial states.
+
+    ``PlantKind.SIX_DOF`` gives a :class:`~sitl_bridge.vehicle.plant.SixDofPlant` (what the
+    bridge asks for and relies on); either kind satisfies the :class:`Plant` contract.
+    """
     kind = plant or sim.sim.plant
     n = len(config.vehicles)
+    model: Plant
     if kind is PlantKind.REDUCED:
         from sitl_bridge.vehicle.reduced import ReducedPlant
 

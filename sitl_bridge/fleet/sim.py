@@ -110,7 +110,6 @@ def simulate(
     broadcast = np.zeros((n, 4))
     plant.armed = np.ones(n, dtype=bool)
     noise = sim.sim.state_noise_m
-    has_tilt = hasattr(plant, "tilt")
     # The filter sees what a companion hears: every state one control step old (the mesh
     # delivers the previous tick's packets), aged dt. With fresh states it would certify less
     # than a real fleet needs and the sim would flatter it (docs/safety.md).
@@ -156,8 +155,7 @@ def simulate(
             record.yaw_rate_command[j] = out.yaw_rate
             record.saturated[j] = out.saturated.any(axis=1)
             record.wind[j] = air
-            if has_tilt:
-                record.tilt[j] = plant.tilt
+            record.tilt[j] = plant.tilt
             if safety is not None:
                 record.safety_intervened[j] = info.intervened
                 record.safety_correction[j] = info.correction

@@ -41,6 +41,8 @@ class ReducedPlant:
         self.acceleration = np.zeros((n, 3))
         self.body_input = np.zeros((n, 4))
         """(N, 4) the paper's U = [a_x, a_y, a_z, yaw''] in the body frame, last step."""
+        self.tilt = np.zeros(n)
+        """(N,) always 0: the reduced model has no attitude (the Plant contract's tilt)."""
         # Linear drag per unit mass at hover rotor speed: a = -c (v - wind).
         hover_speed = np.sqrt(self.params.mass * GRAVITY / (4.0 * self.params.thrust_coefficient))
         rotor_sum = 4.0 * hover_speed
