@@ -19,9 +19,14 @@ _Q_NED_FROM_ENU = np.array([0.0, _SQRT_HALF, _SQRT_HALF, 0.0])
 _Q_FLU_FROM_FRD = np.array([0.0, 1.0, 0.0, 0.0])
 
 
+def wrap(angle: np.ndarray) -> np.ndarray:
+    """Wrap radians to [-pi, pi): the cheap form for arrays in the control loop and the plants."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def wrap_angle(angle):
-    """Wrap radians to (-pi, pi]."""
-    wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    """Wrap radians to (-pi, pi] (scalars or arrays; the convention of the MAVLink boundary)."""
+    wrapped = wrap(np.asarray(angle, dtype=float))
     wrapped = np.where(wrapped == -np.pi, np.pi, wrapped)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
 

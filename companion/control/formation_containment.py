@@ -26,11 +26,7 @@ from companion.control.settings import (
     NeighbourFeedforward,
 )
 from companion.control.sliding import SlidingLaw, make_law
-
-
-def wrap(angle: np.ndarray) -> np.ndarray:
-    """Wrap radians to [-pi, pi) (cheap form for the control loop)."""
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+from companion.frames import wrap
 
 
 @dataclass

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from companion.frames import wrap
 from sitl_bridge.vehicle.params import QuadrotorParams
 
 GRAVITY = 9.81
@@ -81,7 +82,7 @@ class ReducedPlant:
             self.velocity[ground] = 0.0
         self.acceleration[...] = total
         self.yaw_rate[...] = yaw_rate
-        self.yaw[...] = (self.yaw + dt * yaw_rate + np.pi) % (2.0 * np.pi) - np.pi
+        self.yaw[...] = wrap(self.yaw + dt * yaw_rate)
 
     def _record_body_input(self, acc: np.ndarray, yaw_rate: np.ndarray, dt: float) -> None:
         """U = g(psi)^-1 (a - F): what the paper's reduced-model controller outputs."""
