@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import itertools
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from types import MappingProxyType
+from typing import Any, TypeVar
 
 from companion.config.reader import ConfigError, TableReader
 from companion.config.schema import (
@@ -32,6 +34,8 @@ SUBSYSTEM_SECTIONS = ("sim", "wind", "airframe", "sitl", "mqtt", "safety", "link
 own parser (``sitl_bridge.config``, the mesh, the MQTT bus, ...); ``fleet check`` runs them all."""
 
 PX4_SITL_COMPANION_PORT = 14540
+
+_T = TypeVar("_T")
 
 
 def load_fleet_config(path: str | Path) -> FleetConfig:
@@ -126,49 +130,35 @@ def _controller(r: TableReader) -> ControllerSection:
         )
     )
 
-    s = r.table("sgasmc")
-    sd = SgasmcGains()
-    sgasmc = SgasmcGains(
-        s.number("alpha", sd.alpha, positive=True),
-        s.number("beta", sd.beta, positive=True),
-        s.number("k0", sd.k0, non_negative=True),
-    )
-    s.done()
-
-    a = r.table("asmc")
-    ad = AsmcGains()
-    asmc = AsmcGains(
-        a.number("adaptation_rate", ad.adaptation_rate, positive=True),
-        a.number("epsilon", ad.epsilon, positive=True),
-        a.number("boundary_layer", ad.boundary_layer, positive=True),
-        a.number("k_min", ad.k_min, positive=True),
-        a.number("k0", ad.k0, non_negative=True),
-    )
-    a.done()
-
-    p = r.table("pid")
-    pd = PidGains()
-    pid = PidGains(
-        p.number("kp", pd.kp, positive=True),
-        p.number("ki", pd.ki, non_negative=True),
-        p.number("kd", pd.kd, non_negative=True),
-        p.number("derivative_filter_s", pd.derivative_filter_s, positive=True),
-        p.number("integral_limit", pd.integral_limit, positive=True),
-    )
-    p.done()
-
-    lim = r.table("limits")
-    ld = CommandLimits()
-    limits = CommandLimits(
-        lim.number("max_acc_xy_m_s2", ld.max_acc_xy_m_s2, positive=True),
-        lim.number("max_acc_up_m_s2", ld.max_acc_up_m_s2, positive=True),
-        lim.number("max_acc_down_m_s2", ld.max_acc_down_m_s2, positive=True, maximum=9.0),
-        lim.number("max_yaw_rate_rad_s", ld.max_yaw_rate_rad_s, positive=True),
-        lim.number("max_yaw_acc_rad_s2", ld.max_yaw_acc_rad_s2, positive=True),
-    )
-    lim.done()
+    sgasmc = _numbers(r, "sgasmc", SgasmcGains, alpha=_POS, beta=_POS, k0=_NON_NEG)
+    asmc = _numbers(
+        r, "asmc", AsmcGains,
+        adaptation_rate=_POS, epsilon=_POS, boundary_layer=_POS, k_min=_POS, k0=_NON_NEG,
+    )  # fmt: skip
+    pid = _numbers(
+        r, "pid", PidGains,
+        kp=_POS, ki=_NON_NEG, kd=_NON_NEG, derivative_filter_s=_POS, integral_limit=_POS,
+    )  # fmt: skip
+    limits = _numbers(
+        r, "limits", CommandLimits,
+        max_acc_xy_m_s2=_POS, max_acc_up_m_s2=_POS, max_acc_down_m_s2={**_POS, "maximum": 9.0},
+        max_yaw_rate_rad_s=_POS, max_yaw_acc_rad_s2=_POS,
+    )  # fmt: skip
     r.done()
     return ControllerSection(kind, rate, lam, avoid, ff, sgasmc, asmc, pid, limits)
+
+
+_POS = MappingProxyType({"positive": True})
+_NON_NEG = MappingProxyType({"non_negative": True})
+
+
+def _numbers(r: TableReader, name: str, cls: type[_T], **bounds: Mapping[str, Any]) -> _T:
+    """Sub-table ``name`` of numbers -> ``cls``: each key defaults to ``cls()``'s field, read in
+    the order given with its ``bounds``; unknown keys are errors."""
+    table, default = r.table(name), cls()
+    values = {key: table.number(key, getattr(default, key), **b) for key, b in bounds.items()}
+    table.done()
+    return cls(**values)
 
 
 def _mesh(r: TableReader) -> MeshSection:
