@@ -48,6 +48,17 @@ ALLOWED_PART_CYCLES = {
 }
 
 
+OLD_PATHS = {
+    # (module, name or None for the whole module) -> the only modules still allowed to use it;
+    # both are kept for files another change edits this session, then deleted.
+    ("sitl_bridge.fleet.sweep_toml", None): {
+        "sitl_bridge.fleet.sitl",
+        "sitl_bridge.fleet.sitl_netns",
+    },
+    ("companion.control.safety", "parse_safety_section"): {"sitl_bridge.fleet.sitl_score"},
+}
+
+
 def _modules() -> dict[str, tuple[Path, bool]]:
     out = {}
     for package in PACKAGES:
@@ -184,3 +195,29 @@ def test_control_code_imports_only_control_frames_and_errors():
     bad = {m: t for m, t in bad.items() if t}
     # the one allowed exception is the lazy old path above (companion.control.safety.__getattr__)
     assert bad == {"companion.control.safety": ["companion.safety_settings"]}
+
+
+def _users(module: str, name: str | None) -> set[str]:
+    """Modules of ours (tests, tools and benches too) importing ``module`` (or ``name`` from it)."""
+    found = set()
+    for path in [*ROOT.glob("companion/**/*.py"), *ROOT.glob("sitl_bridge/**/*.py"),
+                 *ROOT.glob("tests/**/*.py"), *ROOT.glob("tools/*.py")]:  # fmt: skip
+        here = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module == module:
+                if name is None or name in {a.name for a in node.names}:
+                    found.add(here)
+            elif (
+                isinstance(node, ast.Import)
+                and name is None
+                and module in {a.name for a in node.names}
+            ):
+                found.add(here)
+    return found
+
+
+def test_old_import_paths_serve_only_the_files_waiting_for_them():
+    for (module, name), waiting in OLD_PATHS.items():
+        users = _users(module, name)
+        assert users <= waiting, f"{module} {name or ''}: new users {sorted(users - waiting)}"
+        assert users, f"{module} {name or ''} has no users left: delete it and this entry"
