@@ -30,7 +30,7 @@ from companion.config import (
     load_fleet_config,
 )
 from companion.control.formation_containment import FormationContainmentController
-from companion.control.safety import SafetyFilter, parse_safety_section
+from companion.control.safety import SafetyFilter
 from companion.flight import (
     FleetStart,
     FlightDirector,
@@ -48,6 +48,7 @@ from companion.mesh import DegradationPolicy, MeshNode
 from companion.mesh.report import summary_line, write_mesh_stats
 from companion.mesh.settings import MeshSettings, parse_mesh_section
 from companion.recorder import FlightRecorder, parse_recorder_section
+from companion.safety_settings import parse_safety_section
 from companion.settings import (
     AutopilotAction,
     LinkSettings,

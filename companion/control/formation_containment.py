@@ -17,20 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config.schema import (
+from companion.control.graph import InteractionGraph
+from companion.control.limits import CommandLimiter
+from companion.control.mission import Mission
+from companion.control.settings import (
     ControllerKind,
     ControllerSection,
     NeighbourFeedforward,
 )
-from companion.control.graph import InteractionGraph
-from companion.control.limits import CommandLimiter
-from companion.control.mission import Mission
 from companion.control.sliding import SlidingLaw, make_law
-
-
-def wrap(angle: np.ndarray) -> np.ndarray:
-    """Wrap radians to [-pi, pi) (cheap form for the control loop)."""
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+from companion.frames import wrap
 
 
 @dataclass

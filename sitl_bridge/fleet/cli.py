@@ -177,7 +177,7 @@ def _compare(args) -> int:
 
 
 def _sweep(args) -> int:
-    from sitl_bridge.fleet.sweep import run_sweep
+    from sitl_bridge.fleet.sweep.study import run_sweep
 
     result = run_sweep(
         args.config,

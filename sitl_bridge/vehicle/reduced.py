@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from companion.frames import wrap
 from sitl_bridge.vehicle.params import QuadrotorParams
 
 GRAVITY = 9.81
@@ -41,6 +42,8 @@ class ReducedPlant:
         self.acceleration = np.zeros((n, 3))
         self.body_input = np.zeros((n, 4))
         """(N, 4) the paper's U = [a_x, a_y, a_z, yaw''] in the body frame, last step."""
+        self.tilt = np.zeros(n)
+        """(N,) always 0: the reduced model has no attitude (the Plant contract's tilt)."""
         # Linear drag per unit mass at hover rotor speed: a = -c (v - wind).
         hover_speed = np.sqrt(self.params.mass * GRAVITY / (4.0 * self.params.thrust_coefficient))
         rotor_sum = 4.0 * hover_speed
@@ -79,7 +82,7 @@ class ReducedPlant:
             self.velocity[ground] = 0.0
         self.acceleration[...] = total
         self.yaw_rate[...] = yaw_rate
-        self.yaw[...] = (self.yaw + dt * yaw_rate + np.pi) % (2.0 * np.pi) - np.pi
+        self.yaw[...] = wrap(self.yaw + dt * yaw_rate)
 
     def _record_body_input(self, acc: np.ndarray, yaw_rate: np.ndarray, dt: float) -> None:
         """U = g(psi)^-1 (a - F): what the paper's reduced-model controller outputs."""
