@@ -187,6 +187,7 @@ def test_a_flood_of_forged_messages_takes_nothing_over(tmp_path, port_block, har
         text = (out / "logs" / f"{vid}.log").read_text()
         assert "autopilot switched" not in text and "rebooted" not in text
         counters = _link_summary(out / "logs" / f"{vid}.log")
+        print(vid, counters)
         assert counters["latches"] == 1 and counters["reboots"] == 0
         dropped = counters["dropped"]
         assert dropped.get("foreign_address", 0) > 100, dropped
