@@ -4,7 +4,9 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 RUN ?= runs
 
-.PHONY: setup demo test lint bench clean
+FUZZ_SECONDS ?= 300
+
+.PHONY: setup demo test lint bench fuzz clean
 
 setup: $(VENV)/.installed
 
@@ -33,6 +35,11 @@ test: setup
 
 bench: setup
 	$(BIN)/python -m pytest tests/bench -q -s -p no:cacheprovider
+
+## fuzz: every atheris harness of tests/fuzz/ for FUZZ_SECONDS each (docs/fuzzing.md); new corpus
+## entries and crash inputs under $(RUN)/fuzz/. `make test` runs a short fixed-seed pass of them.
+fuzz: setup
+	PYTHONPATH=. $(BIN)/python -m tests.fuzz.campaign --seconds $(FUZZ_SECONDS) --out $(RUN)/fuzz
 
 clean:
 	rm -rf $(VENV) $(RUN) .pytest_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""Coverage-guided fuzz harnesses (atheris); see docs/fuzzing.md."""

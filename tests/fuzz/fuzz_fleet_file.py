@@ -1,0 +1,92 @@
+"""Fuzz the fleet-file loader as ``fleet check`` runs it: bytes -> UTF-8 -> tomllib ->
+``parse_fleet_config`` -> every subsystem's section parser, the graph and the mission.
+
+A bug is any exception other than :class:`ConfigError` (and the decode errors of a file that
+is not UTF-8 TOML, which ``load_fleet_config`` turns into ConfigError), or a ConfigError whose
+message is not one line.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import tomllib
+from pathlib import Path
+
+import atheris
+
+from tests.fuzz import runner
+
+LAZY = (
+    "companion.bus",
+    "companion.control.safety",
+    "companion.mesh.settings",
+    "companion.recorder",
+    "companion.settings",
+    "sitl_bridge.fleet.sweep_config",
+)
+
+with atheris.instrument_imports(include=runner.INSTRUMENTED):
+    from companion.config import ConfigError, parse_fleet_config
+    from sitl_bridge.fleet.check import check_config
+
+    # check_config imports the subsystems' parsers lazily; import them here to instrument them.
+    for _name in LAZY:
+        importlib.import_module(_name)
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def one_input(data: bytes) -> None:
+    try:
+        text = data.decode("utf-8")
+        table = tomllib.loads(text)
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return
+    try:
+        check_config(parse_fleet_config(table))
+    except ConfigError as exc:
+        message = str(exc)
+        assert message and "\n" not in message, f"ConfigError not one line: {message!r}"
+
+
+MINIMAL = b"""[fleet]
+name = "fuzz"
+safety_distance_m = 0.2
+
+[controller]
+rate_hz = 50.0
+
+[mission]
+duration_s = 10.0
+segments = [{ kind = "takeoff", start_s = 0.0, altitude_m = 1.5, duration_s = 3.0 }]
+formations = [{ name = "ring", start_s = 0.0, shape = "polygon", radius_m = 1.0 }]
+
+[[vehicles]]
+id = "L1"
+role = "leader"
+initial = [0.0, 0.0, 0.0, 0.0]
+
+[[vehicles]]
+id = "L2"
+role = "leader"
+initial = [2.0, 0.0, 0.0, 0.0]
+
+[[vehicles]]
+id = "F1"
+role = "follower"
+neighbours = ["L1", "L2"]
+initial = [1.0, -2.0, 0.0, 0.0]
+"""
+
+
+def seeds() -> dict[str, bytes]:
+    """The real fleet files of configs/, and a minimal one (short inputs mutate faster)."""
+    out = {p.parent.name + "-" + p.stem: p.read_bytes() for p in sorted(CONFIGS.rglob("*.toml"))}
+    out["minimal"] = MINIMAL
+    return out
+
+
+if __name__ == "__main__":
+    runner.main(one_input)
+    sys.exit(0)
