@@ -123,6 +123,12 @@ class Telemetry:
         return -1 if self.heartbeat is None else self.heartbeat.system_status
 
 
+def _finite_attitude(att) -> bool:
+    return all(
+        math.isfinite(v) for v in (att.roll, att.pitch, att.yaw, att.pitchspeed, att.yawspeed)
+    )
+
+
 def yaw_rate_from_attitude(att) -> float:
     """World yaw rate (ENU, about up) from ATTITUDE's body rates by the ZYX kinematics."""
     cos_pitch = math.cos(att.pitch)
@@ -184,7 +190,8 @@ class Px4Autopilot:
             async with self._state_changed:
                 self._state_changed.notify_all()
         elif kind == "ATTITUDE":
-            t.attitude = msg
+            if _finite_attitude(msg):  # else keep the last good one (fuzz: NaN yaw rate)
+                t.attitude = msg
         elif kind == "EXTENDED_SYS_STATE":
             t.extended_state = msg
         elif kind == "SYS_STATUS":
