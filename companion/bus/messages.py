@@ -157,13 +157,21 @@ def _optional_time(data, key, cid, echo, *, lo: float, hi: float) -> float | Non
     if key not in data:
         return None
     value = data[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
         raise CommandError(
             f"{key}: expected a number of seconds, got {_json_kind(value)}", cid, echo
         )
     if not lo <= float(value) <= hi:
         raise CommandError(f"{key}: {value} is out of range [{lo:.0f}, {hi:.0f}]", cid, echo)
     return float(value)
+
+
+def _finite(value: int | float) -> bool:
+    """math.isfinite without its OverflowError on JSON integers beyond a float (fuzz)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def ack_payload(
