@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
+from companion.config.files import user_path
 from companion.control.formation_containment import ControlOutput
 
 STEP_COLUMNS: tuple[str, ...] = (
@@ -91,7 +92,7 @@ def parse_recorder_section(config: FleetConfig) -> RecorderSettings:
     d = RecorderSettings()
     out = RecorderSettings(
         enabled=r.boolean("enabled", d.enabled),
-        dir=Path(r.string("dir", str(d.dir))).expanduser(),
+        dir=user_path(r, "dir", r.string("dir", str(d.dir))),
         flush_s=r.number("flush_s", d.flush_s, minimum=0.01, maximum=1.0),
         fsync=r.boolean("fsync", d.fsync),
         events=r.boolean("events", d.events),

@@ -6,12 +6,11 @@ bad key is one line naming it, like every other section.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
+from companion.config.files import read_small_file, user_path
 
 
 class StartRule(StrEnum):
@@ -133,16 +132,11 @@ def _signing_key(r: TableReader, config: FleetConfig) -> bytes | None:
         return _hex_key(r, "signing_key", r.string("signing_key"))
     if not r.has("signing_key_file"):
         return None
-    name = r.string("signing_key_file")
-    path = Path(name)
-    if not path.is_absolute() and config.source is not None:
-        path = config.source.parent / path
-    try:
-        mode = os.stat(path).st_mode
-        text = path.read_text().strip()
-    except OSError as exc:
-        r.fail("signing_key_file", f"cannot read {path} ({exc.strerror or exc})")
-    if mode & 0o004:
+    base = config.source.parent if config.source is not None else None
+    path = user_path(r, "signing_key_file", r.string("signing_key_file"), base)
+    data, st = read_small_file(r, "signing_key_file", path)
+    text = data.decode("ascii", errors="replace").strip()
+    if st.st_mode & 0o004:
         r.fail("signing_key_file", f"{path} is world-readable; chmod 600 it")
     return _hex_key(r, "signing_key_file", text)
 

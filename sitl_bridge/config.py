@@ -9,9 +9,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from enum import StrEnum
-from pathlib import Path
 
 from companion.config import ConfigError, FleetConfig, TableReader
+from companion.config.files import read_small_file, user_path
 
 
 class PlantKind(StrEnum):
@@ -281,13 +281,9 @@ def _signing_key(r: TableReader, config: FleetConfig) -> bytes | None:
     if text is not None and path is not None:
         r.fail("signing_key_file", "give signing_key or signing_key_file, not both")
     if path is not None:
-        file = Path(path).expanduser()
-        if not file.is_absolute() and config.source is not None:
-            file = config.source.parent / file
-        try:
-            data = file.read_bytes()
-        except OSError as exc:
-            r.fail("signing_key_file", f"cannot read {file} ({exc.strerror or exc})")
+        base = config.source.parent if config.source is not None else None
+        file = user_path(r, "signing_key_file", path, base)
+        data, _ = read_small_file(r, "signing_key_file", file)
         if len(data) == 32:
             return data
         text = data.decode("ascii", errors="replace")

@@ -14,6 +14,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 from companion.config import FleetConfig, TableReader
+from companion.config.files import user_path
 
 DEFAULT_CLIENT_ID = "quadfleet-{fleet}-{vehicle}"
 
@@ -144,9 +145,7 @@ def _path(r: TableReader, name: str, base: Path | None, *, secret: bool = False)
     text = r.string(name, None)
     if text is None:
         return None
-    path = Path(text).expanduser()
-    if not path.is_absolute() and base is not None:
-        path = base / path
+    path = user_path(r, name, text, base)
     try:
         st = path.stat()
     except OSError as exc:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
+from companion.config.files import read_small_file, user_path
 
 _MIN_KEY, _MAX_KEY = 16, 64
 
@@ -117,23 +118,15 @@ def _key(r: TableReader, config: FleetConfig) -> tuple[bytes, str, bool]:
             r.fail("key", f"expected {2 * _MIN_KEY}-{2 * _MAX_KEY} hex digits")
         return key, "key", False
     if r.has("key_file"):
-        name = r.string("key_file")
-        path = Path(name).expanduser()
-        if not path.is_absolute() and config.source is not None:
-            path = Path(config.source).parent / path
+        base = Path(config.source).parent if config.source is not None else None
+        path = user_path(r, "key_file", r.string("key_file"), base)
         return read_key_file(r, path), f"key_file {path}", False
     return development_key(config.fleet.name), "default", True
 
 
 def read_key_file(r: TableReader, path: Path) -> bytes:
     """Hex (any length 16-64 bytes) or exactly 32 raw bytes; refuses files others may read."""
-    try:
-        st = path.stat()
-        data = path.read_bytes()
-    except OSError as exc:
-        r.fail("key_file", f"cannot read {path} ({exc.strerror or exc})")
-    if not stat.S_ISREG(st.st_mode):
-        r.fail("key_file", f"{path} is not a regular file")
+    data, st = read_small_file(r, "key_file", path)
     if st.st_mode & (stat.S_IROTH | stat.S_IWOTH):
         r.fail(
             "key_file",

@@ -1,6 +1,9 @@
 """Fuzz the fleet-file loader as ``fleet check`` runs it: bytes -> UTF-8 -> tomllib ->
 ``parse_fleet_config`` -> every subsystem's section parser, the graph and the mission.
 
+The harness runs in a folder of its own holding the kinds of file a fleet file may name for a
+key or password (hex, raw, world-readable, binary, oversize, a directory, a FIFO, a link to
+/dev/zero); the dictionary names them, so the fuzzer reaches the file readers too.
 A bug is any exception other than :class:`ConfigError` (and the decode errors of a file that
 is not UTF-8 TOML, which ``load_fleet_config`` turns into ConfigError), or a ConfigError whose
 message is not one line.
@@ -8,8 +11,12 @@ message is not one line.
 
 from __future__ import annotations
 
+import atexit
 import importlib
+import os
+import shutil
 import sys
+import tempfile
 import tomllib
 from pathlib import Path
 
@@ -35,6 +42,28 @@ with atheris.instrument_imports(include=runner.INSTRUMENTED):
         importlib.import_module(_name)
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+SANDBOX_FILES = {
+    "key.hex": (b"a1" * 32, 0o600),
+    "key.raw": (bytes(range(32)), 0o600),
+    "key.open": (b"b2" * 32, 0o644),
+    "key.bin": (bytes(range(128, 192)), 0o600),
+    "key.big": (b"c3" * 40_000, 0o600),
+    "pass.txt": (b"secret\n", 0o600),
+}
+
+
+def _sandbox() -> Path:
+    """A private folder with every kind of file a fleet file could name; the cwd from now."""
+    folder = Path(tempfile.mkdtemp(prefix="fuzz-fleet-"))
+    atexit.register(shutil.rmtree, folder, True)
+    for name, (data, mode) in SANDBOX_FILES.items():
+        (folder / name).write_bytes(data)
+        (folder / name).chmod(mode)
+    (folder / "dir").mkdir()
+    os.mkfifo(folder / "fifo", 0o600)
+    (folder / "zero").symlink_to("/dev/zero")
+    os.chdir(folder)
+    return folder
 
 
 def one_input(data: bytes) -> None:
@@ -88,5 +117,6 @@ def seeds() -> dict[str, bytes]:
 
 
 if __name__ == "__main__":
+    _sandbox()
     runner.main(one_input)
     sys.exit(0)

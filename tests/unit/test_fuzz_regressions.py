@@ -7,16 +7,24 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import frames
+from companion.bus import parse_mqtt_section
 from companion.bus.messages import CommandError, parse_command
+from companion.config import ConfigError, parse_fleet_config
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Autopilot
 from companion.link.transport import UdpTransport
 from companion.link.url import parse_link_url
+from companion.mesh.settings import parse_mesh_section
+from companion.recorder import parse_recorder_section
+from companion.settings import parse_link_section
+from sitl_bridge.config import load_simulation_config
+from tests.conftest import minimal_fleet
 
 AUTOPILOT = ("127.0.0.1", 14580)
 
@@ -77,3 +85,78 @@ def test_a_large_but_finite_integer_time_is_still_range_checked():
     payload = json.dumps({"command": "formation", "formation": "ring", "at_s": 10**300}).encode()
     with pytest.raises(CommandError, match=r"at_s: .* is out of range"):
         parse_command(payload, formations=("ring",), fleet_wide=False, received_unix=1e9)
+
+
+# -- files a fleet file names (fuzz_fleet_file's sandbox) --------------------------------------
+
+SECTIONS = {
+    "link": ("signing_key_file", parse_link_section),
+    "mesh": ("key_file", parse_mesh_section),
+    "sitl": ("signing_key_file", load_simulation_config),
+}
+
+
+def _fleet_naming(section: str, key: str, value: str):
+    data = minimal_fleet()
+    data[section] = {key: value}
+    if section == "mqtt":
+        data[section] |= {"url": "mqtt://127.0.0.1:1883", "username": "op"}
+    return parse_fleet_config(data)
+
+
+@pytest.fixture
+def odd_files(tmp_path):
+    """The files that made the loaders raise, hang or read forever."""
+    (tmp_path / "key.bin").write_bytes(bytes(range(128, 192)))
+    (tmp_path / "key.big").write_bytes(b"c3" * 40_000)
+    for name in ("key.bin", "key.big"):
+        (tmp_path / name).chmod(0o600)
+    os.mkfifo(tmp_path / "fifo", 0o600)
+    (tmp_path / "zero").symlink_to("/dev/zero")
+    (tmp_path / "dir").mkdir()
+    return tmp_path
+
+
+@pytest.mark.parametrize("section", sorted(SECTIONS))
+@pytest.mark.parametrize(
+    ("name", "needle"),
+    [
+        ("fifo", "is not a regular file"),
+        ("zero", "is not a regular file"),
+        ("dir", "is not a regular file"),
+        ("key.big", "is larger than 4096 bytes"),
+        ("missing", "cannot read"),
+    ],
+)
+def test_a_key_file_that_is_no_small_regular_file_is_one_line(odd_files, section, name, needle):
+    """A FIFO blocked the loaders forever, /dev/zero made them read until memory ran out."""
+    key, parse = SECTIONS[section]
+    config = _fleet_naming(section, key, str(odd_files / name))
+    with pytest.raises(ConfigError) as err:
+        parse(config)
+    message = str(err.value)
+    assert needle in message and f"{section}.{key}" in message and "\n" not in message
+
+
+def test_a_binary_link_signing_key_file_is_a_config_error(odd_files):
+    """read_text raised UnicodeDecodeError (not an OSError) out of parse_link_section."""
+    config = _fleet_naming("link", "signing_key_file", str(odd_files / "key.bin"))
+    with pytest.raises(ConfigError, match=r"link\.signing_key_file: expected 64 hexadecimal"):
+        parse_link_section(config)
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "parse"),
+    [
+        ("recorder", "dir", parse_recorder_section),
+        ("mesh", "key_file", parse_mesh_section),
+        ("sitl", "signing_key_file", load_simulation_config),
+        ("link", "signing_key_file", parse_link_section),
+        ("mqtt", "password_file", parse_mqtt_section),
+    ],
+)
+def test_a_home_folder_of_no_user_is_a_config_error(section, key, parse):
+    """Path.expanduser raises RuntimeError for ``~nosuchuser``."""
+    config = _fleet_naming(section, key, "~nosuchuser-quadfleet/k")
+    with pytest.raises(ConfigError, match=rf"{section}\.{key}: cannot expand .*no such user"):
+        parse(config)
