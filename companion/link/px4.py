@@ -50,6 +50,12 @@ ACK_TIMEOUT_S = 0.5
 ACK_RETRIES = 3
 
 
+def _finite_attitude(att) -> bool:
+    return all(
+        math.isfinite(v) for v in (att.roll, att.pitch, att.yaw, att.pitchspeed, att.yawspeed)
+    )
+
+
 class Px4Autopilot:
     """Talks to one PX4 over a :class:`MavlinkConnection`; run :meth:`receive` as a task."""
 
@@ -125,7 +131,8 @@ class Px4Autopilot:
             t.local_position = msg
             self._update_state(msg)
         elif kind == "ATTITUDE":
-            t.attitude = msg
+            if _finite_attitude(msg):  # else keep the last good one (fuzz: NaN yaw rate)
+                t.attitude = msg
         elif kind == "EXTENDED_SYS_STATE":
             t.extended_state = msg
         elif kind == "SYS_STATUS":
