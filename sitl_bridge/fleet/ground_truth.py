@@ -94,8 +94,9 @@ def record_from_truth(
     return rec
 
 
-def merge_flight_logs(record: FlightRecord, logs: dict[str, Path]) -> None:
-    """Fill gains, sigma and the safety filter's verdicts from each flight log (nearest time)."""
+def merge_flight_logs(record: FlightRecord, logs: dict[str, Path], commands: bool = False) -> None:
+    """Fill gains, sigma and the safety filter's verdicts from each flight log (nearest time);
+    with ``commands``, also the acceleration command (when the truth does not carry it)."""
     from companion.recorder import read_flight_log
 
     for i, vid in enumerate(record.ids):
@@ -113,6 +114,10 @@ def merge_flight_logs(record: FlightRecord, logs: dict[str, Path]) -> None:
         sigma = np.array([[_float(r[col[f"sigma_{a}"]]) for a in axes] for r in rows])
         idx = np.clip(np.searchsorted(lt, record.t), 0, len(lt) - 1)
         record.gains[:, i] = gains[idx]
+        if commands:
+            cmd = np.array([[_float(r[col[f"cmd_a{a}"]]) for a in "xyz"] for r in rows])
+            covered = (record.t >= lt[0]) & (record.t <= lt[-1])
+            record.command[covered, i, :3] = np.nan_to_num(cmd[idx[covered]])
         record.sigma[:, i] = sigma[idx]
         if "safety_correction" in col:
             correction = np.array([_float(r[col["safety_correction"]]) for r in rows])

@@ -32,9 +32,11 @@ from companion.config import ConfigError, FleetConfig, load_fleet_config
 from companion.settings import StartRule, parse_link_section
 from sitl_bridge.bridge.harness import BridgeProcess
 from sitl_bridge.fleet.sitl_netns import netns_down, netns_up, spawn
+from sitl_bridge.fleet.sitl_watch import Watch, latest_time
 
 if TYPE_CHECKING:
     from sitl_bridge.impairment import Impairment
+    from sitl_bridge.px4sitl.fleet import Px4Fleet
 
 # Exit codes of the harness: 0 all good; 1 a safety criterion failed; 3 a process failed.
 EXIT_OK = 0
@@ -70,6 +72,10 @@ class SitlOptions:
     netns: Impairment | None = None
     """Each companion in its own network namespace, the mesh impaired (sitl_netns.py);
     None: everything on loopback."""
+    autopilot: str = "bridge"
+    """``bridge``: the emulated PX4s of one sitl-bridge; ``px4``: one real PX4 SIH per vehicle."""
+    px4_build: Path | None = None
+    """``--px4``: PX4's ``build/px4_sitl_default`` directory (``autopilot = "px4"``)."""
 
 
 @dataclass
@@ -102,6 +108,19 @@ class SitlRun:
     """Wall seconds the teardown took until the companions were gone, and in total."""
     netns: dict | None = None
     """``--netns``: impairment settings and link counters (metrics.json ``impairment``)."""
+    px4: Px4Fleet | None = None
+    """``--autopilot px4``: the PX4 processes and their ground-truth recorder."""
+    mission_zero_s: float | None = None
+    """Mission time 0 on the ground truth's ``t`` axis (None: the bridge's, from [link])."""
+    mission_zeros: dict[str, float] = field(default_factory=dict)
+    """``--autopilot px4``: each companion's mission time 0 on that axis (its flight log)."""
+
+    @property
+    def truth_path(self) -> Path:
+        """The ground truth ``states.csv`` of this run (the bridge's or PX4 SIH's)."""
+        if self.options.autopilot == "px4":
+            return self.options.out / "px4" / "states.csv"
+        return self.options.out / "bridge" / "states.csv"
 
 
 def effective_config(
@@ -145,6 +164,79 @@ def mission_offset_s(config: FleetConfig) -> float:
     return link.start_at_s
 
 
+def _start_autopilots(run: SitlRun, clock: str, say: Callable[[str], None]) -> None:
+    """The bridge (ready line) or one PX4 per vehicle (ground truth flowing); SitlError if not."""
+    logs = run.options.out / "logs"
+    if run.options.autopilot == "px4":
+        from sitl_bridge.px4sitl.fleet import Px4Fleet
+        from sitl_bridge.px4sitl.instance import Px4Error
+
+        run.px4 = Px4Fleet(run.config, run.options.px4_build, run.options.out)  # type: ignore[arg-type]
+        try:
+            run.px4.start(say)
+        except (Px4Error, OSError) as exc:
+            _process_failure(run, str(exc))
+            raise SitlError(str(exc)) from None
+        return
+    run.bridge = BridgeProcess(
+        ["--config", str(run.config_path), clock, "--out", str(run.options.out / "bridge")]
+    )
+    try:
+        run.bridge.start(timeout=180.0)
+    except RuntimeError:
+        tail = [line.strip() for line in run.bridge.stderr().splitlines() if line.strip()]
+        message = (
+            f"sitl-bridge did not start ({tail[-1] if tail else 'not ready in 180 s'}); "
+            f"see {logs / 'bridge.log'}"
+        )
+        _process_failure(run, message)
+        raise SitlError(message) from None
+    say(f"bridge up (pid {run.bridge.pid}, {clock[2:]})")
+
+
+def _autopilot_ended(run: SitlRun) -> str | None:
+    if run.px4 is not None:
+        return run.px4.failed()
+    if run.bridge is not None and run.bridge.proc.poll() is not None:
+        return f"sitl-bridge exited early ({run.bridge.proc.returncode})"
+    return None
+
+
+def _px4_mission_zero(run: SitlRun, fallback: float) -> float:
+    """Mission time 0 on PX4's truth axis: from the companions' flight logs once they have
+    mission rows, else each PX4's boot + ``[link] start_at_s`` (the autopilot-clock rule)."""
+    from sitl_bridge.px4sitl.fleet import mission_zero
+
+    recorder = run.px4.recorder if run.px4 is not None else None
+    if recorder is None:
+        return fallback
+    logs = {v: p for v, p in _flight_logs(run).items() if v not in run.mission_zeros}
+    if logs:  # read a log only until its mission rows start: cheap, it is still short then
+        run.mission_zeros.update(mission_zero(recorder.epoch_unix, logs))
+    if run.mission_zeros:
+        zeros = sorted(run.mission_zeros.values())
+        run.mission_zero_s = zeros[len(zeros) // 2]
+        return run.mission_zero_s
+    boots = [b for b in recorder.boot_offsets().values() if b is not None]
+    if not boots:
+        return fallback
+    return max(boots) + mission_offset_s(run.config)
+
+
+def _flight_logs(run: SitlRun) -> dict[str, Path]:
+    """Each companion's newest step log (not its events file)."""
+    out = {}
+    for vid, child in run.children.items():
+        found = sorted(
+            p
+            for p in child.flight_log_dir.glob(f"{vid}-*.csv")
+            if not p.name.endswith(".events.csv")
+        )
+        if found:
+            out[vid] = found[-1]
+    return out
+
+
 def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -> None:
     """Start the bridge and the companions, wait for the mission, always tear down."""
     opts, config = run.options, run.config
@@ -152,7 +244,12 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     clock = "--lockstep" if opts.lockstep else "--realtime"
-    offset = mission_offset_s(config)
+    # px4: refined from the PX4 boots and then the flight logs (_px4_mission_zero)
+    offset = (
+        parse_link_section(config).start_at_s
+        if opts.autopilot == "px4"
+        else (mission_offset_s(config))
+    )
     duration = config.mission.duration_s
     # Lockstep runs as fast as the host allows, so a loaded host stretches the wall time without
     # anything being wrong: the budget is loose and a stall watchdog (simulated time standing
@@ -166,20 +263,7 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             topo = netns_up(run)
             config = run.config
             say(f"namespaces up (run {topo.run_id}): {opts.netns}")
-        run.bridge = BridgeProcess(
-            ["--config", str(run.config_path), clock, "--out", str(out / "bridge")]
-        )
-        try:
-            run.bridge.start(timeout=180.0)
-        except RuntimeError:
-            tail = [line.strip() for line in run.bridge.stderr().splitlines() if line.strip()]
-            message = (
-                f"sitl-bridge did not start ({tail[-1] if tail else 'not ready in 180 s'}); "
-                f"see {logs / 'bridge.log'}"
-            )
-            _process_failure(run, message)
-            raise SitlError(message) from None
-        say(f"bridge up (pid {run.bridge.pid}, {clock[2:]})")
+        _start_autopilots(run, clock, say)
         for v in config.vehicles:
             log = logs / f"{v.id}.log"
             flight_dir = logs / v.id
@@ -204,12 +288,14 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             run.children[v.id] = Child(v.id, proc, log, flight_dir)
         say(f"{len(run.children)} companions started")
         _write_processes(run)
-        truth = out / "bridge" / "states.csv"
-        watch = _Watch(run, truth, offset)
+        truth = run.truth_path
+        watch = Watch(run, truth, offset)
         last_report, last_phase = 0.0, ""
         progress_t, progress_wall = -math.inf, time.monotonic()
         while True:
-            now = _latest_time(truth) - offset
+            if run.px4 is not None:
+                offset = watch.offset = _px4_mission_zero(run, offset)
+            now = latest_time(truth) - offset
             for vid, at in opts.kill:
                 child = run.children[vid]
                 if child.killed_at is None and now >= at and child.proc.poll() is None:
@@ -227,8 +313,9 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
                 say(line)  # every phase as it starts, and the live figures every 2 s
             if not alive:
                 break
-            if run.bridge.proc.poll() is not None:
-                _process_failure(run, f"sitl-bridge exited early ({run.bridge.proc.returncode})")
+            ended = _autopilot_ended(run)
+            if ended:
+                _process_failure(run, ended)
                 break
             if time.monotonic() - started > budget:
                 run.failures.append(f"mission not completed within {budget:.0f} s of wall time")
@@ -334,6 +421,8 @@ def _teardown(run: SitlRun, grace_s: float) -> None:
             child.proc.wait(5)
         child.exit_code = child.proc.returncode
     run.teardown_s["companions"] = time.monotonic() - began
+    if run.px4 is not None:
+        run.px4.close()
     if run.bridge is not None:
         run.bridge.close()
         _save_bridge_log(run)
@@ -348,142 +437,6 @@ def _save_bridge_log(run: SitlRun) -> None:
     text = "\n".join(bridge.stdout_lines) + "\n" + bridge.stderr()
     with contextlib.suppress(OSError):
         (run.options.out / "logs" / "bridge.log").write_text(text)
-
-
-def _tail_lines(path: Path, size: int = 8192) -> list[str]:
-    """Complete lines at the end of a file that another process appends to (cheap)."""
-    try:
-        with path.open("rb") as fh:
-            fh.seek(0, os.SEEK_END)
-            end = fh.tell()
-            fh.seek(max(0, end - size))
-            data = fh.read()
-    except OSError:
-        return []
-    lines = data.decode(errors="replace").split("\n")
-    if end > size:
-        lines = lines[1:]  # the first one is cut
-    return [line for line in lines[:-1] if line]  # the last one is unterminated (or empty)
-
-
-class _Watch:
-    """The periodic progress line: phase, vehicles up, live errors, from the tails of the
-    bridge's ground truth and of each companion's flight log (companion/recorder.py)."""
-
-    def __init__(self, run: SitlRun, truth: Path, offset: float) -> None:
-        from companion.control.mission import Takeoff
-        from companion.recorder import STEP_COLUMNS
-
-        self.run, self.truth, self.offset = run, truth, offset
-        self.header: list[str] | None = None
-        mission = run.config.mission
-        self.takeoff_end = max(
-            (s.start_s + s.duration_s for s in mission.segments if isinstance(s, Takeoff)),
-            default=0.0,
-        )
-        self.err = [STEP_COLUMNS.index(k) for k in ("t", "ex", "ey", "ez")]
-        self.flight_logs: dict[str, Path] = {}
-
-    def sample(self) -> tuple[float, dict[str, dict[str, str]]] | None:
-        """(bridge time, row per vehicle) of the newest sample that holds every vehicle."""
-        if self.header is None:
-            with contextlib.suppress(OSError), self.truth.open() as fh:
-                first = fh.readline()
-                if first.endswith("\n"):
-                    self.header = first.strip().split(",")
-            if self.header is None:
-                return None
-        rows: dict[str, dict[str, dict[str, str]]] = {}
-        for line in _tail_lines(self.truth):
-            fields = line.split(",")
-            if len(fields) != len(self.header) or fields[0] == "t":
-                continue
-            row = dict(zip(self.header, fields, strict=True))
-            rows.setdefault(row["t"], {})[row["vehicle"]] = row
-        ids = self.run.config.ids
-        for t in sorted(rows, key=float, reverse=True):
-            if all(v in rows[t] for v in ids):
-                return float(t), rows[t]
-        return None
-
-    def phase(self, t_bridge: float, rows: dict[str, dict[str, str]]) -> tuple[str, int]:
-        up = sum(r.get("armed") == "1" and r.get("landed") == "0" for r in rows.values())
-        armed = sum(r.get("armed") == "1" for r in rows.values())
-        t = t_bridge - self.offset
-        if t_bridge <= 0.0 and self.run.options.lockstep:
-            return "waiting for links", up  # the lockstep clock waits for every companion
-        if t < 0.0:
-            return ("arming" if armed else "preflight"), up
-        if t < self.takeoff_end:
-            return "takeoff", up
-        if t <= self.run.config.mission.duration_s:
-            return "mission", up
-        return ("landing" if up else "landed"), up
-
-    def errors(self) -> str:
-        """Worst live containment and tracking error, as the running companions log them."""
-        worst: dict[str, tuple[float, str]] = {}
-        for vid, child in self.run.children.items():
-            if child.proc.poll() is not None:
-                continue  # a dead companion's last row is not live
-            path = self.flight_logs.get(vid)
-            if path is None:
-                found = sorted(
-                    p
-                    for p in child.flight_log_dir.glob(f"{vid}-*.csv")
-                    if not p.name.endswith(".events.csv")
-                )
-                if not found:
-                    continue
-                path = self.flight_logs[vid] = found[-1]
-            for line in reversed(_tail_lines(path)):
-                fields = line.split(",")
-                try:
-                    t, ex, ey, ez = (float(fields[k]) for k in self.err)
-                except (IndexError, ValueError):
-                    continue
-                if not math.isnan(t):  # a mission-time row (nan before the start)
-                    norm = (ex * ex + ey * ey + ez * ez) ** 0.5
-                    kind = self.run.config.vehicle(vid).role.value
-                    if not math.isnan(norm) and norm > worst.get(kind, (-1.0, ""))[0]:
-                        worst[kind] = (norm, vid)
-                break
-        parts = [
-            f"{name} {worst[role][0]:.3f} m ({worst[role][1]})"
-            for role, name in (("follower", "containment"), ("leader", "tracking"))
-            if role in worst
-        ]
-        return ", max error " + ", ".join(parts) if parts else ""
-
-    def line(self, alive: int) -> str:
-        n = len(self.run.config.vehicles)
-        sample = self.sample()
-        if sample is None:
-            return f"waiting for links: companions running {alive}/{n}"
-        t_bridge, rows = sample
-        phase, up = self.phase(t_bridge, rows)
-        return (
-            f"{phase}: t = {t_bridge - self.offset:.1f} / "
-            f"{self.run.config.mission.duration_s:g} s, {up}/{n} airborne, "
-            f"companions running {alive}/{n}{self.errors()}"
-        )
-
-
-def _latest_time(path: Path) -> float:
-    """Bridge time of the last complete row of ``states.csv`` (cheap: reads the tail)."""
-    try:
-        with path.open("rb") as fh:
-            fh.seek(0, os.SEEK_END)
-            size = fh.tell()
-            fh.seek(max(0, size - 4096))
-            tail = fh.read().decode(errors="replace").splitlines()
-    except OSError:
-        return -1e9
-    for line in reversed(tail[:-1] if tail else []):
-        head = line.split(",", 1)[0]
-        with contextlib.suppress(ValueError):
-            return float(head)
-    return -1e9
 
 
 def fleet_ports(config: FleetConfig) -> dict[str, dict[str, tuple[str, int]]]:
@@ -541,6 +494,7 @@ def _write_processes(run: SitlRun) -> None:
             "log": str(run.options.out / "logs" / "bridge.log"),
         },
         "companions": entries,
+        "px4": None if run.px4 is None else run.px4.describe(),
         "teardown_s": run.teardown_s,
         "config": str(run.config_path),
     }
@@ -565,7 +519,10 @@ def ports_in_use(config: FleetConfig) -> list[str]:
 def start_run(config_path: Path, options: SitlOptions) -> SitlRun:
     # Everything that can be refused is refused before the run directory is created.
     source = load_fleet_config(config_path)
-    mission_offset_s(source)
+    if options.autopilot == "px4":
+        _check_px4(source, options)
+    else:
+        mission_offset_s(source)
     known = set(source.ids)
     for vid, _ in options.kill:
         if vid not in known:
@@ -578,5 +535,28 @@ def start_run(config_path: Path, options: SitlOptions) -> SitlRun:
         overrides = (*overrides, ("mqtt", "url", options.mqtt_url))
     path = effective_config(config_path, options.out, overrides)
     config = load_fleet_config(path) if path != config_path else source
-    mission_offset_s(config)
+    if options.autopilot != "px4":
+        mission_offset_s(config)
     return SitlRun(config, path, options)
+
+
+def _check_px4(config: FleetConfig, options: SitlOptions) -> None:
+    """``--autopilot px4`` refusals, one line each (real time, loopback, PX4's ports)."""
+    from sitl_bridge.px4sitl.instance import Px4Error, check_fleet, px4_binary
+
+    if options.lockstep:
+        raise ConfigError("--autopilot px4 runs in real time only (PX4 SIH keeps its own clock)")
+    if options.netns is not None:
+        raise ConfigError("--autopilot px4 does not run in network namespaces (--netns)")
+    if options.px4_build is None:
+        raise ConfigError("--autopilot px4 needs --px4 BUILD_DIR (or PX4_SITL_BUILD)")
+    try:
+        px4_binary(options.px4_build)
+    except Px4Error as exc:
+        raise ConfigError(str(exc)) from None
+    check_fleet(config)
+    if parse_link_section(config).start is StartRule.COMMAND:
+        raise ConfigError(
+            'link.start: --autopilot px4 has no operator to send "start"; use '
+            '"autopilot_clock" or "immediate"'
+        )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -23,6 +24,19 @@ def add_parser(sub) -> None:
     )
     clock.add_argument("--realtime", action="store_true", help="follow the wall clock")
     s.add_argument("--mqtt", metavar="URL", help="operator broker for every companion")
+    s.add_argument(
+        "--autopilot",
+        choices=("bridge", "px4"),
+        default="bridge",
+        help="bridge: one sitl-bridge emulating every PX4 (default); px4: one real PX4 SIH "
+        "per vehicle (real time; docs/sitl-bridge.md)",
+    )
+    s.add_argument(
+        "--px4",
+        type=Path,
+        metavar="BUILD_DIR",
+        help="PX4's build/px4_sitl_default (default: $PX4_SITL_BUILD)",
+    )
     add_law_overrides(s)
     s.add_argument(
         "--kill",
@@ -109,9 +123,19 @@ def run(args) -> int:
 
     if args.timeout is not None and not args.timeout > 0:
         raise ConfigError(f"--timeout must be > 0, got {args.timeout:g}")
+    px4 = args.autopilot == "px4"
+    if px4 and args.lockstep:
+        raise ConfigError("--autopilot px4 runs in real time only (PX4 SIH keeps its own clock)")
+    if args.px4 is not None and not px4:
+        raise ConfigError("--px4 needs --autopilot px4")
+    build = args.px4 or (
+        Path(os.environ["PX4_SITL_BUILD"]) if os.environ.get("PX4_SITL_BUILD") else None
+    )
     options = SitlOptions(
         out=args.out,
-        lockstep=not args.realtime,
+        lockstep=not (args.realtime or px4),
+        autopilot=args.autopilot,
+        px4_build=build if px4 else None,
         mqtt_url=args.mqtt,
         overrides=_overrides(args),
         kill=_kills(args.kill),
@@ -146,6 +170,10 @@ def run(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     busy = ports_in_use(run_.config)
+    if px4:
+        from sitl_bridge.px4sitl.fleet import busy_ports
+
+        busy += busy_ports(run_.config)
     if busy:  # before scoring, so metrics.json and report.md say it too
         message = f"ports still bound after teardown: {', '.join(busy)}"
         run_.failures.append(message)

@@ -18,7 +18,14 @@ from sitl_bridge.fleet.ground_truth import load_bridge_states, merge_flight_logs
 from sitl_bridge.fleet.metrics import HEADLINE, separation
 from sitl_bridge.fleet.rundir import _fmt, _jsonable, score, write_run
 from sitl_bridge.fleet.sim import RunOptions, simulate
-from sitl_bridge.fleet.sitl import EXIT_OK, EXIT_PROCESS, EXIT_SAFETY, SitlRun, mission_offset_s
+from sitl_bridge.fleet.sitl import (
+    EXIT_OK,
+    EXIT_PROCESS,
+    EXIT_SAFETY,
+    SitlRun,
+    _flight_logs,
+    mission_offset_s,
+)
 
 COMPARED = (*HEADLINE, "max_gain")
 
@@ -37,19 +44,14 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     """Write the run directory; returns (metrics, exit status)."""
     config, out = run.config, run.options.out
     sim = load_simulation_config(config)
-    truth = load_bridge_states(out / "bridge" / "states.csv", config.ids)
-    offset = mission_offset_s(config)
+    truth = load_bridge_states(run.truth_path, config.ids)
+    px4 = run.options.autopilot == "px4"
+    flight_logs = _flight_logs(run)
+    offset = _px4_mission_zero(run, flight_logs) if px4 else mission_offset_s(config)
     record = record_from_truth(config, truth, offset)
-    flight_logs = {}
-    for vid, child in run.children.items():
-        csvs = sorted(
-            p
-            for p in child.flight_log_dir.glob(f"{vid}-*.csv")
-            if not p.name.endswith(".events.csv")
-        )
-        if csvs:
-            flight_logs[vid] = csvs[-1]
-    merge_flight_logs(record, flight_logs)
+    # PX4 reports no offboard setpoint in its ground truth: the command is what each companion
+    # logged it sent
+    merge_flight_logs(record, flight_logs, commands=px4)
     # Errors are scored over the mission (as fleet sim does); separation over the whole flight,
     # landing included, since that is where a real fleet can still touch.
     flight = record.select(record.t >= -1.0)
@@ -78,13 +80,16 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
         if run.wall_s
         else None,
         "clock": "lockstep" if run.options.lockstep else "realtime",
-        "plant": "six_dof",
+        "plant": "px4_sih" if px4 else "six_dof",
+        "autopilot": run.options.autopilot,
         "controller": config.controller.kind.value,
         "collision_avoidance": config.controller.collision_avoidance,
         "safety_filter": parse_safety_section(config).filter.value,
         "vehicles": len(config.vehicles),
         "failures": list(run.failures),
     }
+    if px4:
+        details["mission_zero_s"] = dict(run.mission_zeros)
     lost = {c.vehicle for c in run.children.values() if c.killed_at is not None}
     if lost and len(lost) < len(config.vehicles):
         # The fleet's own score: a lost vehicle's autopilot flies its failsafe, not the mission,
@@ -124,6 +129,20 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     with (out / "report.md").open("a") as fh:
         fh.write(_failures_section(run.failures))
     return written, exit_status(run, collided)
+
+
+def _px4_mission_zero(run: SitlRun, flight_logs) -> float:
+    """Mission time 0 on PX4's truth axis: the median of the companions' (their flight logs)."""
+    from sitl_bridge.px4sitl.fleet import mission_zero
+
+    recorder = run.px4.recorder if run.px4 is not None else None
+    zeros = mission_zero(recorder.epoch_unix, flight_logs) if recorder is not None else {}
+    if not zeros:
+        raise ValueError("no companion logged a mission time: nothing to score")
+    run.mission_zeros = zeros
+    values = sorted(zeros.values())
+    run.mission_zero_s = values[len(values) // 2]
+    return run.mission_zero_s
 
 
 def exit_status(run: SitlRun, collided: bool) -> int:

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from companion.recorder import read_flight_log
-from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, _latest_time, run_processes, start_run
+from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run
+from sitl_bridge.fleet.sitl_watch import latest_time as _latest_time
 from sitl_bridge.fleet.sweep_toml import dumps
 
 PORT_RANGE = (25000, 29999)

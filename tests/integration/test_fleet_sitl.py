@@ -597,13 +597,34 @@ def test_ctrl_c_mid_flight_stops_every_process_and_frees_every_port(
         (["--timeout", "0"], "fleet: error: --timeout must be > 0, got 0"),
         (["--timeout", "-5"], "fleet: error: --timeout must be > 0, got -5"),
         (["--timeout", "nan"], "fleet: error: --timeout must be > 0, got nan"),
+        (
+            ["--autopilot", "px4", "--lockstep", "--px4", "/nowhere"],
+            "fleet: error: --autopilot px4 runs in real time only (PX4 SIH keeps its own clock)",
+        ),
+        (
+            ["--autopilot", "px4"],
+            "fleet: error: --autopilot px4 needs --px4 BUILD_DIR (or PX4_SITL_BUILD)",
+        ),
+        (["--px4", "/nowhere"], "fleet: error: --px4 needs --autopilot px4"),
+        (
+            ["--autopilot", "px4", "--px4", "/nowhere"],
+            "fleet: error: --px4 /nowhere: no executable bin/px4 there (build PX4 SITL with "
+            "../shared/tools/build_px4.sh SRC REPOS; BUILD_DIR is SRC/build/px4_sitl_default)",
+        ),
+        (
+            ["--autopilot", "px4", "--netns", "--px4", "/nowhere"],
+            "fleet: error: --autopilot px4 does not run in network namespaces (--netns)",
+        ),
     ],
 )
 def test_bad_arguments_are_one_line_errors(tmp_path, args, message):
     config = three_vehicles(tmp_path / "fleet.toml", PORT_RANGE[0])  # never bound
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "sitl_bridge.fleet.cli", "sitl", str(config), "--out", str(out)]
-    proc = subprocess.run([*argv, *args], cwd=REPO, capture_output=True, text=True, timeout=60)
+    env = {k: v for k, v in os.environ.items() if k != "PX4_SITL_BUILD"}
+    proc = subprocess.run(
+        [*argv, *args], cwd=REPO, capture_output=True, text=True, timeout=60, env=env
+    )
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == message
     assert proc.stdout == ""

@@ -1,0 +1,1 @@
+"""Real PX4 SITL (SIH) instances for ``fleet sitl --autopilot px4``."""
