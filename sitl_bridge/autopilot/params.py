@@ -102,6 +102,8 @@ _AUTOPILOT_PARAMS = (
 # Limits of the controller parameters, PX4 units (degrees for the tilt and rate limits).
 _FLIGHT_LIMITS = {
     "MPC_TILTMAX_AIR": (20.0, 89.0),
+    "MPC_TILTMAX_LND": (10.0, 89.0),
+    "MPC_TKO_RAMP_T": (0.0, 10.0),
     "MPC_THR_HOVER": (0.1, 0.8),
     "MPC_THR_MIN": (0.05, 1.0),
     "MPC_THR_MAX": (0.0, 1.0),

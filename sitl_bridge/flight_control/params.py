@@ -105,12 +105,22 @@ class FlightControlParams:
     """MC_PR_INT_LIM, SI: pitch-rate integrator limit, rad/s²."""
     yaw_rate_int_lim: float = 20.0
     """MC_YR_INT_LIM, SI: yaw-rate integrator limit, rad/s²."""
+    takeoff_ramp_s: float = 3.0
+    """MPC_TKO_RAMP_T: length of PX4's take-off ramp (below flight state), s."""
+    tilt_max_land: float = math.radians(12.0)
+    """MPC_TILTMAX_LND: tilt limit during the take-off ramp, rad (PX4 unit: degrees)."""
+    hover_estimate: float = math.nan
+    """The hover-thrust estimate PX4 flies on once in flight state (mc_hover_thrust_estimator);
+    NaN = the vehicle's true hover thrust, which the estimator converges to. No PX4 parameter."""
 
     def resolved(self, vehicle: QuadrotorParams) -> FlightControlParams:
-        """A copy with MPC_THR_HOVER filled in from ``vehicle`` when it is NaN."""
-        if math.isnan(self.thr_hover):
-            return replace(self, thr_hover=vehicle.hover_thrust_fraction)
-        return self
+        """A copy with MPC_THR_HOVER and the hover estimate filled in from ``vehicle`` when NaN."""
+        out = self
+        if math.isnan(out.thr_hover):
+            out = replace(out, thr_hover=vehicle.hover_thrust_fraction)
+        if math.isnan(out.hover_estimate):
+            out = replace(out, hover_estimate=vehicle.hover_thrust_fraction)
+        return out
 
     def as_array(self, vehicle: QuadrotorParams) -> np.ndarray:
         """Flat float64 row in ``COL_*`` order, MPC_THR_HOVER resolved against ``vehicle``."""
@@ -133,6 +143,9 @@ COL_Z_VEL_MAX_UP = _COLUMNS["z_vel_max_up"]
 COL_Z_VEL_MAX_DOWN = _COLUMNS["z_vel_max_down"]
 COL_TILT_MAX = _COLUMNS["tilt_max"]
 COL_THR_HOVER = _COLUMNS["thr_hover"]
+COL_HOVER_ESTIMATE = _COLUMNS["hover_estimate"]
+COL_TAKEOFF_RAMP = _COLUMNS["takeoff_ramp_s"]
+COL_TILT_MAX_LAND = _COLUMNS["tilt_max_land"]
 COL_THR_MIN = _COLUMNS["thr_min"]
 COL_THR_MAX = _COLUMNS["thr_max"]
 COL_IDLE_THRUST = _COLUMNS["idle_thrust"]
@@ -193,9 +206,11 @@ _PX4_NAMES = {
     "MC_RR_INT_LIM": "roll_rate_int_lim",
     "MC_PR_INT_LIM": "pitch_rate_int_lim",
     "MC_YR_INT_LIM": "yaw_rate_int_lim",
+    "MPC_TKO_RAMP_T": "takeoff_ramp_s",
+    "MPC_TILTMAX_LND": "tilt_max_land",
 }
 _DEGREE_PARAMS = frozenset(
-    {"MPC_TILTMAX_AIR", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX"}
+    {"MPC_TILTMAX_AIR", "MPC_TILTMAX_LND", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX"}
 )
 
 PX4_PARAM_NAMES = MappingProxyType(_PX4_NAMES)

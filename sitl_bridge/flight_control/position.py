@@ -16,10 +16,8 @@ import math
 from numba import njit
 
 from sitl_bridge.flight_control.params import (
-    COL_THR_HOVER,
     COL_THR_MAX,
     COL_THR_MIN,
-    COL_TILT_MAX,
     COL_XY_P,
     COL_XY_VEL_D,
     COL_XY_VEL_I,
@@ -105,8 +103,11 @@ def acceleration_to_thrust(ax, ay, az, hover, thr_min, thr_max, tilt_max, g):
 
 
 @njit(**_JIT)
-def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt):
+def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt, hover, tilt_max):
     """One 100 Hz update of the PX4-like cascade; returns the normalised thrust vector (ENU).
+
+    ``hover`` and ``tilt_max`` are the hover thrust and tilt limit of the take-off state
+    (MPC_THR_HOVER and MPC_TILTMAX_LND below flight, the estimate and MPC_TILTMAX_AIR in it).
 
     ``sp`` must be complete (see :func:`setpoint_is_complete`). ``acc_meas`` is the low-passed
     measured acceleration (PX4 differentiates velocity on the measurement, never the error).
@@ -147,9 +148,8 @@ def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt):
     if math.isfinite(vsz):
         az += fp[COL_Z_VEL_P] * ez + vel_int[2] - fp[COL_Z_VEL_D] * acc_meas[2]
 
-    hover = fp[COL_THR_HOVER]
     tx, ty, tz = acceleration_to_thrust(
-        ax, ay, az, hover, fp[COL_THR_MIN], fp[COL_THR_MAX], fp[COL_TILT_MAX], g
+        ax, ay, az, hover, fp[COL_THR_MIN], fp[COL_THR_MAX], tilt_max, g
     )
 
     # Anti-windup against the acceleration the limited thrust actually delivers.

@@ -20,12 +20,19 @@ from sitl_bridge.flight_control import params as flight_params
 from sitl_bridge.flight_control.attitude import attitude_control, thrust_to_attitude
 from sitl_bridge.flight_control.mixer import mix_quad_x, rotor_speed_for_thrust
 from sitl_bridge.flight_control.params import (
+    COL_HOVER_ESTIMATE,
     COL_IDLE_THRUST,
+    COL_TAKEOFF_RAMP,
     COL_THR_HOVER,
+    COL_TILT_MAX,
+    COL_TILT_MAX_LAND,
     COL_VEL_DERIV_CUTOFF,
 )
 from sitl_bridge.flight_control.position import (
     SETPOINT_SIZE,
+    SP_ACC,
+    SP_POS,
+    SP_VEL,
     SP_YAW,
     SP_YAW_RATE,
     position_velocity_control,
@@ -73,7 +80,9 @@ C_SAT = 30  # 3: mixer saturation signs (roll, pitch, yaw)
 C_OMEGA_CMD = 33  # 4: rotor speed commands, rad/s
 C_HAVE_VEL_PREV = 37
 C_RESOLVED_SP = 38  # 11: setpoint after hold resolution
-CTRL_SIZE = C_RESOLVED_SP + SETPOINT_SIZE
+C_TAKEOFF = C_RESOLVED_SP + SETPOINT_SIZE  # PX4's take-off state: 0 ready, 1 ramp, 2 flight
+C_TAKEOFF_RAMP = C_TAKEOFF + 1  # progress of the take-off ramp, 0..1
+CTRL_SIZE = C_TAKEOFF_RAMP + 1
 
 # Output columns (per vehicle), refreshed at the end of every call.
 O_ACC = 0  # 3: world acceleration over the last physics step
@@ -85,7 +94,7 @@ O_TILT = 10
 OUT_SIZE = 11
 
 _YAW_LEAD_MAX = 0.5
-_TAKEOFF_ACCEL = 0.5
+_READY, _RAMP, _FLIGHT = 0.0, 1.0, 2.0
 _LANDED_SPEED = 0.1
 _JIT = {"cache": True, "error_model": "numpy"}
 
@@ -125,6 +134,33 @@ def _resolve_yaw(sp, c, yaw_now, dt):
 
 
 @njit(**_JIT)
+def _takeoff_state(c, sp, z, landed, fp, dt):
+    """PX4's take-off handling (mc_pos_control's Takeoff): on the ground the setpoint is replaced
+    by zero thrust until it asks to go up (a position above, an upward velocity or acceleration);
+    then MPC_TKO_RAMP_T of ramp (MPC_THR_HOVER, MPC_TILTMAX_LND), then flight until landed.
+    A vehicle found in the air without a state (a controller reset in flight) is flying."""
+    state = c[C_TAKEOFF]
+    if state == _FLIGHT and landed:
+        state = _READY
+    elif state == _READY and not landed:
+        state = _FLIGHT
+    if state == _READY:
+        up_pos = math.isfinite(sp[SP_POS + 2]) and sp[SP_POS + 2] > z
+        up_vel = math.isfinite(sp[SP_VEL + 2]) and sp[SP_VEL + 2] > 0.0
+        up_acc = math.isfinite(sp[SP_ACC + 2]) and sp[SP_ACC + 2] > 0.0
+        if up_pos or up_vel or up_acc:
+            state = _RAMP
+            c[C_TAKEOFF_RAMP] = 0.0
+    if state == _RAMP:
+        ramp = fp[COL_TAKEOFF_RAMP]
+        c[C_TAKEOFF_RAMP] = 1.0 if ramp <= dt else c[C_TAKEOFF_RAMP] + dt / ramp
+        if c[C_TAKEOFF_RAMP] >= 1.0:
+            state = _FLIGHT
+    c[C_TAKEOFF] = state
+    return state
+
+
+@njit(**_JIT)
 def _outer_loop(x, c, sp, fp, vp, landed, dt):
     """100 Hz: setpoint resolution, position/velocity control, thrust vector → attitude setpoint."""
     g = vp[IDX_G]
@@ -154,9 +190,11 @@ def _outer_loop(x, c, sp, fp, vp, landed, dt):
     c[C_HAVE_VEL_PREV] = 1.0
 
     vel_int = c[C_VEL_INT : C_VEL_INT + 3]
-    if landed:
+    state = _takeoff_state(c, resolved, x[POS + 2], landed, fp, dt)
+    if state == _READY:
         for j in range(3):
             vel_int[j] = 0.0
+    flying = state == _FLIGHT
     tx, ty, tz = position_velocity_control(
         resolved,
         x[POS : POS + 3],
@@ -166,10 +204,11 @@ def _outer_loop(x, c, sp, fp, vp, landed, dt):
         vel_int,
         g,
         dt,
+        fp[COL_HOVER_ESTIMATE] if flying else fp[COL_THR_HOVER],
+        fp[COL_TILT_MAX] if flying else fp[COL_TILT_MAX_LAND],
     )
-    wants_takeoff = tz * g / fp[COL_THR_HOVER] - g > _TAKEOFF_ACCEL
-    if landed and not wants_takeoff:
-        tx, ty, tz = 0.0, 0.0, 0.0  # idle on the ground
+    if state == _READY:
+        tx, ty, tz = 0.0, 0.0, 0.0  # PX4's zero-thrust setpoint until a take-off is asked for
     qw, qx, qy, qz = thrust_to_attitude(tx, ty, tz, yaw_sp)
     c[C_Q_SP] = qw
     c[C_Q_SP + 1] = qx

@@ -185,6 +185,32 @@ def test_takeoff_from_the_ground_to_a_position():
     assert log["p"][:, 2].max() < 1.2
 
 
+def test_on_the_ground_px4_gives_zero_thrust_until_the_setpoint_asks_to_go_up():
+    """PX4's take-off gate (mc_pos_control Takeoff): a downward or zero acceleration setpoint
+    keeps an armed, landed vehicle at idle; any upward one (here 0.2 m/s^2) starts the ramp."""
+    plant = _spawn([0.0, 0.0, 0.0])
+    plant.armed[0] = True
+    plant.setpoint.acceleration[0] = [1.0, 0.0, -2.0]
+    log = _fly(plant, 1.0)
+    assert log["landed"].all() and plant.position[0, 2] == 0.0
+    assert log["thrust"].max() < 0.3 * plant.params.weight
+    plant.setpoint.acceleration[0] = [0.0, 0.0, 0.2]
+    log = _fly(plant, 4.0)
+    assert not log["landed"][-1] and plant.position[0, 2] > 0.3
+
+
+def test_takeoff_ramp_limits_tilt_to_mpc_tiltmax_lnd():
+    """Below flight state (MPC_TKO_RAMP_T = 3 s) the tilt is held to MPC_TILTMAX_LND (12 deg),
+    then MPC_TILTMAX_AIR applies."""
+    plant = _spawn([0.0, 0.0, 0.0])
+    plant.armed[0] = True
+    plant.setpoint.acceleration[0] = [6.0, 0.0, 1.0]
+    log = _fly(plant, 4.5)
+    ramp = log["t"] < 2.9
+    assert np.degrees(log["tilt"][ramp]).max() < 13.0
+    assert np.degrees(log["tilt"][log["t"] > 4.0]).max() > 25.0
+
+
 def test_all_nan_setpoint_holds_where_it_was_released():
     plant = _spawn([0.0, 0.0, 1.0])
     plant.setpoint.velocity[0] = [1.0, 0.0, 0.0]
