@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 RUN ?= runs
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test test-px4 lint bench clean
 
 setup: $(VENV)/.installed
 
@@ -30,6 +30,13 @@ lint: setup
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+## test-px4: the tests against a real PX4 SITL (tests/px4, marker px4); needs PX4_SITL_BUILD =
+## PX4's build/px4_sitl_default (../shared/tools/build_px4.sh). A missing build fails, never skips.
+test-px4: setup
+	@test -n "$(PX4_SITL_BUILD)" || { echo "make test-px4: set PX4_SITL_BUILD to PX4's build/px4_sitl_default (see README)" >&2; exit 2; }
+	@test -x "$(PX4_SITL_BUILD)/bin/px4" || { echo "make test-px4: no executable $(PX4_SITL_BUILD)/bin/px4" >&2; exit 2; }
+	$(BIN)/python -m pytest tests/px4 -m px4 -q -p no:cacheprovider
 
 bench: setup
 	$(BIN)/python -m pytest tests/bench -q -s -p no:cacheprovider

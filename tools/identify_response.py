@@ -185,7 +185,7 @@ def main(argv=None) -> int:
         (args.out / "epoch.json").write_text(
             json.dumps({"epoch_monotonic": fleet.recorder.epoch})  # type: ignore[union-attr]
         )
-        link = mavutil.mavlink_connection("udpin:0.0.0.0:14540", source_system=245)
+        link = mavutil.mavlink_connection(config.vehicles[0].mavlink_url, source_system=245)
         try:
             with (args.out / "commands.csv").open("w") as log:
                 log.write("monotonic,ax,ay,az\n")

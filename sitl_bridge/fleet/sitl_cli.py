@@ -169,11 +169,12 @@ def run(args) -> int:
         return 3
     finally:
         signal.signal(signal.SIGTERM, previous)
-    busy = ports_in_use(run_.config)
-    if px4:
+    if px4:  # PX4's own ports per instance, not the bridge's
         from sitl_bridge.px4sitl.fleet import busy_ports
 
-        busy += busy_ports(run_.config)
+        busy = busy_ports(run_.config, companions=True)
+    else:
+        busy = ports_in_use(run_.config)
     if busy:  # before scoring, so metrics.json and report.md say it too
         message = f"ports still bound after teardown: {', '.join(busy)}"
         run_.failures.append(message)
@@ -185,7 +186,7 @@ def run(args) -> int:
     from sitl_bridge.fleet.sitl_score import score_run
 
     metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
-    keys = (*HEADLINE, "real_time_factor", "failures")
+    keys = (*HEADLINE, "height_band_excess_m", "real_time_factor", "failures")
     if options.netns is not None:
         imp = metrics.get("impairment", {})
         link, mesh = imp.get("link", {}), imp.get("mesh", {})

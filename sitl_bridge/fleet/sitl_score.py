@@ -88,6 +88,7 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
         "vehicles": len(config.vehicles),
         "failures": list(run.failures),
     }
+    details.update(height_band(record, config))
     if px4:
         details["mission_zero_s"] = dict(run.mission_zeros)
     lost = {c.vehicle for c in run.children.values() if c.killed_at is not None}
@@ -129,6 +130,30 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     with (out / "report.md").open("a") as fh:
         fh.write(_failures_section(run.failures))
     return written, exit_status(run, collided)
+
+
+def height_band(record, config) -> dict:
+    """The mission's height band (lowest to highest desired height of any vehicle after the
+    take-off segment) and how far outside it any vehicle flew then, metres."""
+    from companion.control.mission import Takeoff
+
+    after = max(
+        (s.start_s + s.duration_s for s in config.mission.segments if isinstance(s, Takeoff)),
+        default=0.0,
+    )
+    keep = record.t >= after
+    if not keep.any():
+        return {}
+    want, z = record.desired[keep][..., 2], record.position[keep][..., 2]
+    lo, hi = float(np.nanmin(want)), float(np.nanmax(want))
+    excess = np.maximum(lo - z, z - hi).max(axis=0)
+    return {
+        "height_band_m": [lo, hi],
+        "height_band_excess_m": float(max(0.0, excess.max())),
+        "height_band_excess_by_vehicle_m": {
+            vid: float(max(0.0, e)) for vid, e in zip(record.ids, excess, strict=True)
+        },
+    }
 
 
 def _px4_mission_zero(run: SitlRun, flight_logs) -> float:

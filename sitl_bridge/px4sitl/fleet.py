@@ -23,6 +23,7 @@ from sitl_bridge.px4sitl.instance import (
     check_fleet,
     home_of,
     instance_ports,
+    instances_of,
     px4_binary,
 )
 from sitl_bridge.px4sitl.truth import TruthRecorder
@@ -54,9 +55,14 @@ class Px4Fleet:
         params = load_simulation_config(self.config).sitl.params
         (self.out / "px4").mkdir(parents=True, exist_ok=True)
         self.recorder = TruthRecorder(self.config, self.truth_path)
+        instances = instances_of(self.config)
         for v in self.config.vehicles:
             inst = Px4Instance(
-                v.id, v.index, self.out / "px4" / v.id, self.out / "logs" / f"px4-{v.id}.log"
+                v.id,
+                v.index,
+                instances[v.id],
+                self.out / "px4" / v.id,
+                self.out / "logs" / f"px4-{v.id}.log",
             )
             inst.start(self.binary, home_of(self.config, v.index), params)
             self.instances.append(inst)
@@ -105,32 +111,40 @@ class Px4Fleet:
             "epoch_unix": None if self.recorder is None else self.recorder.epoch_unix,
             "instances": {
                 i.vehicle: {
-                    "instance": i.index,
+                    "instance": i.instance,
+                    "mav_sys_id": i.index + 1,
                     "pid": i.pid,
                     "exit_code": self.exit_codes.get(i.vehicle),
                     "workdir": str(i.workdir),
                     "log": str(i.log),
                     "home": list(home_of(self.config, i.index)),
                     "boot_at_s": offsets.get(i.vehicle),
-                    "ports": instance_ports(i.index),
+                    "ports": instance_ports(i.instance),
                 }
                 for i in self.instances
             },
         }
 
 
-def busy_ports(config: FleetConfig) -> list[str]:
-    """Ports PX4 instances of this fleet bind (and the recorder's) that someone holds."""
+def busy_ports(config: FleetConfig, companions: bool = False) -> list[str]:
+    """Ports PX4 instances of this fleet bind (and the recorder's) that someone holds; with
+    ``companions`` also each companion's MAVLink and mesh port (after a run: all must be free)."""
     out = []
+    instances = instances_of(config)
     for v in config.vehicles:
-        ports = instance_ports(v.index)
-        for name in ("onboard_local", "gcs_local", "sih_local", "truth"):
+        ports = instance_ports(instances[v.id])
+        check = {n: ("127.0.0.1", ports[n]) for n in ("onboard_local", "gcs_local", "sih_local")}
+        check["truth"] = ("127.0.0.1", ports["truth"])
+        if companions:
+            check["companion"] = ("0.0.0.0", ports["onboard_remote"])
+            check["mesh"] = v.mesh_address
+        for name, addr in check.items():
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 try:
-                    s.bind(("127.0.0.1", ports[name]))
+                    s.bind(addr)
                 except OSError as exc:
                     if exc.errno != errno.EADDRNOTAVAIL:
-                        out.append(f"{v.id} {name} {ports[name]}")
+                        out.append(f"{v.id} {name} {addr[0]}:{addr[1]}")
     return out
 
 

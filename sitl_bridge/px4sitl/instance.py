@@ -72,6 +72,9 @@ class Px4Instance:
 
     vehicle: str
     index: int
+    """Position in the fleet file: MAV_SYS_ID = index + 1."""
+    instance: int
+    """PX4's ``-i``: its ports are base + instance (the index unless the fleet file moves it)."""
     workdir: Path
     log: Path
     proc: subprocess.Popen | None = None
@@ -88,8 +91,9 @@ class Px4Instance:
         }
         for name, value in params.items():
             env[f"PX4_PARAM_{name}"] = _param_text(value)
+        env["PX4_PARAM_MAV_SYS_ID"] = str(self.index + 1)  # rcS would set instance + 1
         etc = binary.parent.parent / "etc"
-        args = [str(binary), "-i", str(self.index), "-d", "-w", str(self.workdir), str(etc)]
+        args = [str(binary), "-i", str(self.instance), "-d", "-w", str(self.workdir), str(etc)]
         with self.log.open("w") as fh:
             self.proc = subprocess.Popen(
                 args,
@@ -144,22 +148,34 @@ def _param_text(value) -> str:
     return str(value)
 
 
-def check_fleet(config: FleetConfig) -> None:
-    """Refuse fleets PX4's port convention cannot serve, and companions not on PX4's ports."""
+def instances_of(config: FleetConfig) -> dict[str, int]:
+    """PX4 instance of each vehicle, from the port its companion listens on (14540 + instance);
+    by default (``mavlink`` unset) that is the vehicle's index. One-line errors otherwise."""
     n = len(config.vehicles)
     if n > MAX_INSTANCES:
         raise ConfigError(
             f"--autopilot px4: {n} vehicles, but PX4 SITL gives at most {MAX_INSTANCES} "
             "instances distinct companion ports (14540-14549)"
         )
+    out: dict[str, int] = {}
     for v in config.vehicles:
-        want = PORT_BASES["onboard_remote"] + v.index
         scheme, _, rest = v.mavlink_url.partition(":")
         host, _, port = rest.rpartition(":")
-        if scheme not in ("udpin", "udp") or port != str(want):
+        k = int(port) - PORT_BASES["onboard_remote"] if port.isdigit() else -1
+        if scheme not in ("udpin", "udp") or not 0 <= k < MAX_INSTANCES:
             raise ConfigError(
-                f"vehicle {v.id}: mavlink {v.mavlink_url!r}, but PX4 instance {v.index} sends "
-                f"to UDP {want}: use udpin:0.0.0.0:{want} (or leave mavlink unset)"
+                f"vehicle {v.id}: mavlink {v.mavlink_url!r}: a PX4 SITL instance k sends to "
+                f"UDP 14540+k (k < {MAX_INSTANCES}): use udpin:0.0.0.0:{14540 + v.index} "
+                "(or leave mavlink unset)"
             )
         if host not in ("0.0.0.0", "127.0.0.1", "localhost", ""):
             raise ConfigError(f"vehicle {v.id}: PX4 SITL sends to 127.0.0.1, not {host}")
+        if k in out.values():
+            raise ConfigError(f"vehicle {v.id}: PX4 instance {k} (port {port}) is used twice")
+        out[v.id] = k
+    return out
+
+
+def check_fleet(config: FleetConfig) -> None:
+    """Refuse fleets PX4's port convention cannot serve (see :func:`instances_of`)."""
+    instances_of(config)

@@ -4,9 +4,10 @@ SIH streams HIL_STATE_QUATERNION (its simulated vehicle, not the EKF's estimate)
 HIL_ACTUATOR_CONTROLS from UDP 19450 + k to 19410 + k. One thread listens on every instance's
 port, asks for HIL_STATE_QUATERNION at 50 Hz and EXTENDED_SYS_STATE at 10 Hz
 (SET_MESSAGE_INTERVAL), and writes rows on a common 50 Hz grid of *host* time: each PX4 boots
-its own clock, so a sample's ``time_usec`` is mapped to the host's monotonic clock by that
-instance's lower envelope of (arrival - stamp), then interpolated onto the grid. ``t`` is seconds
-since the recorder started; :attr:`TruthRecorder.boot_offsets` says where each PX4's boot is.
+its own clock, and PX4 leaves HIL_STATE_QUATERNION's ``time_usec`` at 0, so samples are stamped
+on arrival (loopback, milliseconds) and interpolated onto the grid. ``t`` is seconds since the
+recorder started; :meth:`TruthRecorder.boot_offsets` places each PX4's boot on it from
+SYSTEM_TIME (lower envelope of arrival - ``time_boot_ms``).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import frames
 from companion.config import FleetConfig
 from sitl_bridge.bridge.truth import FLUSH_EVERY_S, HEADER
-from sitl_bridge.px4sitl.instance import PORT_BASES
+from sitl_bridge.px4sitl.instance import PORT_BASES, instances_of
 
 GRID_S = 0.02
 """Row spacing of states.csv (the bridge's record_hz = 50)."""
@@ -40,6 +41,7 @@ SIH_T_MAX_N = 5.0
 _REQUESTS = (
     (mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 50.0),
     (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0),
+    (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 2.0),
 )
 
 
@@ -52,7 +54,7 @@ class _Vehicle:
     sock: socket.socket
     peer: tuple[str, int] | None = None
     offset_s: float = math.inf
-    """min(arrival monotonic - stamp): host monotonic time of this PX4's boot."""
+    """min(arrival monotonic - SYSTEM_TIME.time_boot_ms): host monotonic time of its boot."""
     samples: deque = field(default_factory=lambda: deque(maxlen=16))
     """(t since the recorder's epoch, state vector) of the newest HIL_STATE_QUATERNIONs."""
     last_arrival: float = 0.0
@@ -75,6 +77,8 @@ class TruthRecorder:
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()
         self.vehicles: list[_Vehicle] = []
+        instances = instances_of(config)
+        port = PORT_BASES["truth"]
         try:
             for v in config.vehicles:
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -82,11 +86,12 @@ class TruthRecorder:
                 parser = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
                 parser.robust_parsing = True
                 self.vehicles.append(_Vehicle(v.id, v.role.value, v.index, parser, sock))
-                sock.bind(("127.0.0.1", PORT_BASES["truth"] + v.index))
+                port = PORT_BASES["truth"] + instances[v.id]
+                sock.bind(("127.0.0.1", port))
                 sock.setblocking(False)
         except OSError as exc:
             self._close_sockets()
-            raise OSError(f"ground-truth port {PORT_BASES['truth'] + v.index}: {exc}") from None
+            raise OSError(f"ground-truth port {port}: {exc}") from None
         self._fh = path.open("w", encoding="utf-8", newline="")
         self._fh.write(HEADER + "\n")
         self._next_t = math.nan
@@ -97,7 +102,7 @@ class TruthRecorder:
     # -- state of the instances, for the harness ---------------------------------------------
 
     def heard(self, index: int) -> bool:
-        """Instance ``index`` has sent ground truth."""
+        """Vehicle ``index`` (fleet order) has sent ground truth."""
         return bool(self.vehicles[index].samples)
 
     def boot_offsets(self) -> dict[str, float | None]:
@@ -138,11 +143,13 @@ class TruthRecorder:
     def _handle(self, v: _Vehicle, msg, now: float) -> None:
         kind = msg.get_type()
         if kind == "HIL_STATE_QUATERNION":
-            v.offset_s = min(v.offset_s, now - msg.time_usec * 1e-6)
-            v.samples.append((msg.time_usec * 1e-6 + v.offset_s - self.epoch, self._state(msg)))
+            # PX4 leaves time_usec 0 in this stream: the sample is stamped on arrival
+            v.samples.append((now - self.epoch, self._state(msg)))
             v.last_arrival = now
             if not v.requested:
                 self._request_streams(v)
+        elif kind == "SYSTEM_TIME":
+            v.offset_s = min(v.offset_s, now - msg.time_boot_ms * 1e-3)
         elif kind == "HEARTBEAT" and msg.autopilot == mavlink.MAV_AUTOPILOT_PX4:
             v.mode = mavutil.interpret_px4_mode(msg.base_mode, msg.custom_mode)
             v.armed = int(bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
