@@ -220,7 +220,7 @@ def _px4_mission_zero(run: SitlRun, fallback: float) -> float:
     boots = [b for b in recorder.boot_offsets().values() if b is not None]
     if not boots:
         return fallback
-    return max(boots) + mission_offset_s(run.config)
+    return max(boots) + parse_link_section(run.config).start_at_s
 
 
 def _flight_logs(run: SitlRun) -> dict[str, Path]:
