@@ -23,9 +23,9 @@ from sitl_bridge.fleet.sitl import (
     EXIT_PROCESS,
     EXIT_SAFETY,
     SitlRun,
-    _flight_logs,
     mission_offset_s,
 )
+from sitl_bridge.px4sitl.harness import flight_logs as _flight_logs
 
 COMPARED = (*HEADLINE, "max_gain")
 
