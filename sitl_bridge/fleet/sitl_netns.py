@@ -49,7 +49,7 @@ def netns_up(run: SitlRun) -> MeshTopology:
 
     On any error the topology is already closed when this raises.
     """
-    from sitl_bridge.fleet.sweep_toml import dumps
+    from sitl_bridge.fleet.sweep.toml import dumps
 
     imp: Impairment = run.options.netns  # type: ignore[assignment]
     out = run.options.out

@@ -26,36 +26,24 @@ ALLOWED_MODULE_CYCLES = {
             "sitl_bridge.autopilot.vehicle",
         }
     ),
-    # issue 10 item 3: fleet sitl and its --netns half import each other (being edited now).
-    frozenset({"sitl_bridge.fleet.sitl", "sitl_bridge.fleet.sitl_netns"}),
+    # issue 10 item 3: fleet sitl, its --netns half, its watch and the PX4 harness import each
+    # other (the last two only SitlRun, for type checking): ends when fleet/sitl/ is a package
+    # whose run state lives in a module of its own.
+    frozenset(
+        {
+            "sitl_bridge.fleet.sitl",
+            "sitl_bridge.fleet.sitl_netns",
+            "sitl_bridge.fleet.sitl_watch",
+            "sitl_bridge.px4sitl.harness",
+        }
+    ),
 }
 
 ALLOWED_PART_CYCLES = {
-    # companion/control/safety/__init__.py keeps parse_safety_section's old path (a lazy
-    # __getattr__) for sitl_bridge/fleet/sitl_score.py only; delete both when that file imports
-    # companion.safety_settings (which reads companion.config and companion.settings' [link]).
-    frozenset(
-        {
-            "companion.config",
-            "companion.control",
-            "companion.safety_settings",
-            "companion.settings",
-        }
-    ),
     # impairment/fleetfile.py writes through fleet/sweep/toml.py while fleet/sitl*.py drive the
     # impairment: ends when the impairment moves under fleet/sitl/ (issue 10 item 2).
-    frozenset({"sitl_bridge.fleet", "sitl_bridge.impairment"}),
-}
-
-
-OLD_PATHS = {
-    # (module, name or None for the whole module) -> the only modules still allowed to use it;
-    # both are kept for files another change edits this session, then deleted.
-    ("sitl_bridge.fleet.sweep_toml", None): {
-        "sitl_bridge.fleet.sitl",
-        "sitl_bridge.fleet.sitl_netns",
-    },
-    ("companion.control.safety", "parse_safety_section"): {"sitl_bridge.fleet.sitl_score"},
+    # px4sitl/harness.py names SitlRun for type checking only (same end).
+    frozenset({"sitl_bridge.fleet", "sitl_bridge.impairment", "sitl_bridge.px4sitl"}),
 }
 
 
@@ -193,31 +181,4 @@ def test_control_code_imports_only_control_frames_and_errors():
         if m.startswith("companion.control")
     }
     bad = {m: t for m, t in bad.items() if t}
-    # the one allowed exception is the lazy old path above (companion.control.safety.__getattr__)
-    assert bad == {"companion.control.safety": ["companion.safety_settings"]}
-
-
-def _users(module: str, name: str | None) -> set[str]:
-    """Modules of ours (tests, tools and benches too) importing ``module`` (or ``name`` from it)."""
-    found = set()
-    for path in [*ROOT.glob("companion/**/*.py"), *ROOT.glob("sitl_bridge/**/*.py"),
-                 *ROOT.glob("tests/**/*.py"), *ROOT.glob("tools/*.py")]:  # fmt: skip
-        here = ".".join(path.relative_to(ROOT).with_suffix("").parts)
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            if isinstance(node, ast.ImportFrom) and node.module == module:
-                if name is None or name in {a.name for a in node.names}:
-                    found.add(here)
-            elif (
-                isinstance(node, ast.Import)
-                and name is None
-                and module in {a.name for a in node.names}
-            ):
-                found.add(here)
-    return found
-
-
-def test_old_import_paths_serve_only_the_files_waiting_for_them():
-    for (module, name), waiting in OLD_PATHS.items():
-        users = _users(module, name)
-        assert users <= waiting, f"{module} {name or ''}: new users {sorted(users - waiting)}"
-        assert users, f"{module} {name or ''} has no users left: delete it and this entry"
+    assert bad == {}
