@@ -12,7 +12,9 @@ from enum import StrEnum
 from pathlib import Path
 
 from companion.config import FleetConfig, TableReader
-from companion.link.latch import DEFAULT_LINK_TIMEOUT_S
+
+DEFAULT_LINK_TIMEOUT_S = 5.0
+"""Autopilot silence after which the link may latch another address (``[link] link_timeout_s``)."""
 
 
 class StartRule(StrEnum):

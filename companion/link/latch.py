@@ -20,10 +20,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-log = logging.getLogger("companion.link")
+from companion.settings import DEFAULT_LINK_TIMEOUT_S
 
-DEFAULT_LINK_TIMEOUT_S = 5.0
-"""Silence after which another autopilot may be latched (``[link] link_timeout_s``)."""
+log = logging.getLogger("companion.link")
 
 FOREIGN_REASONS = ("foreign_address", "foreign_system", "foreign_component")
 
