@@ -12,6 +12,10 @@ ATTITUDE) against the latest time accepted:
 - more than ``reorder_ms`` behind: rejected (``time_backward``); less is normal (streams are
   stamped at different moments, UDP may reorder), but a message older than the latest of its
   own kind is dropped (``reordered``) so it never replaces a newer state;
+- a jump ahead that the next messages confirm (``resync_after`` in a row, each following the
+  previous one) is the autopilot's clock after a gap the companion missed (a starved reader,
+  a lockstep simulation that ran on): accepted (``time_resync``), not a reboot. A single
+  forged time never is;
 - when no timed message has been accepted for ``restart_after_s`` (the link timeout: the
   autopilot was silent, or everything it sent was rejected), the next one starts a new
   timeline whatever its time. That is an autopilot reboot (or a clock the companion lost),
@@ -31,6 +35,8 @@ class Verdict(Enum):
     """Older than the latest message of its kind: must not replace a newer state."""
     FORWARD = "time_forward"
     BACKWARD = "time_backward"
+    RESYNC = "time_resync"
+    """A jump ahead confirmed by the messages after it: accepted."""
     RESTART = "restart"
     """A new timeline (reboot): accepted, and the flight must fail safe."""
 
@@ -43,6 +49,8 @@ class ClockRules:
     """How far behind the latest a message may be and still count as reordering."""
     restart_after_s: float = 5.0
     """After this long without an accepted timed message a new timeline may start."""
+    resync_after: int = 3
+    """Consecutive consistent messages that confirm a jump ahead."""
 
 
 class BootClock:
@@ -55,6 +63,8 @@ class BootClock:
         self.accepted_at = -math.inf
         """``time.monotonic()`` when a timed message was last accepted."""
         self.restarts = 0
+        self._ahead: tuple[int, int] | None = None
+        """(time, count) of the consecutive messages ahead of the accepted clock."""
 
     def judge(self, time_boot_ms: int, now: float, kind: str = "") -> Verdict:
         """The verdict on one timed message of ``kind`` that arrived at ``now`` (monotonic)."""
@@ -71,14 +81,24 @@ class BootClock:
             return Verdict.REORDERED
         else:
             verdict = Verdict.ACCEPT
-        if verdict in (Verdict.FORWARD, Verdict.BACKWARD):
+        if verdict is Verdict.FORWARD and self._confirmed_ahead(t):
+            verdict = Verdict.RESYNC
+        elif verdict in (Verdict.FORWARD, Verdict.BACKWARD):
             if elapsed < self.rules.restart_after_s:
                 return verdict
             verdict = Verdict.RESTART
             self.restarts += 1
             latest = None
             self._latest_of.clear()
+        self._ahead = None
         self.accepted_at = now
         self.latest_ms = t if latest is None else max(latest, t)
         self._latest_of[kind] = t
         return verdict
+
+    def _confirmed_ahead(self, t: int) -> bool:
+        ahead = self._ahead
+        follows = ahead is not None and 0 <= t - ahead[0] <= self.rules.forward_slack_ms
+        count = ahead[1] + 1 if follows else 1
+        self._ahead = (t, count)
+        return count >= self.rules.resync_after

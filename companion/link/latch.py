@@ -45,6 +45,8 @@ class LinkCounters:
     """Times an autopilot was latched (1 in a normal run; more after silences)."""
     reboots: int = 0
     """Autopilot clock restarts accepted (a reboot, or a clock that stayed unusable)."""
+    resyncs: int = 0
+    """Jumps ahead of the autopilot clock confirmed by the messages after them."""
     by_type: dict[str, int] = field(default_factory=dict)
 
     def drop(self, reason: str, n: int = 1) -> None:
@@ -70,6 +72,7 @@ class LinkCounters:
             "queue_dropped": self.queue_dropped,
             "latches": self.latches,
             "reboots": self.reboots,
+            "resyncs": self.resyncs,
             "dropped": dict(sorted(self.dropped.items())),
         }
 

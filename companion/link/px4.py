@@ -152,6 +152,8 @@ class Px4Autopilot:
         if verdict in (Verdict.FORWARD, Verdict.BACKWARD, Verdict.REORDERED):
             self.link.counters.drop(verdict.value)
             return False
+        if verdict is Verdict.RESYNC:
+            self.link.counters.resyncs += 1
         if verdict is Verdict.RESTART:
             self.link.counters.reboots += 1
             log.warning(

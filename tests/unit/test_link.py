@@ -417,3 +417,20 @@ def test_a_reboot_in_flight_hands_the_vehicle_to_hold_and_ends_once_landed():
     command = next(m for m in sent if m.get_type() == "COMMAND_LONG")
     assert command.command == mavlink.MAV_CMD_DO_SET_MODE
     assert (command.param2, command.param3) == Px4Mode.HOLD.value
+
+
+def test_a_gap_the_reader_missed_is_confirmed_by_the_messages_after_it():
+    """A lockstep simulation can run seconds ahead while a starved companion reads nothing:
+    three consecutive messages on the new clock are accepted (no reboot); one alone is not."""
+    ap, real = _autopilot(), _sender()
+    last_ms, at = _flying(ap, real)
+    for k in range(3):
+        ap.ingest(_lpn(real, last_ms + 10_000 + 20 * k), AP, at=at + 0.1 + 0.001 * k)
+        assert ap.state.time_boot_ms == (last_ms if k < 2 else last_ms + 10_040)
+    c = ap.link.counters
+    assert c.dropped["time_forward"] == 2 and c.resyncs == 1 and not ap.rebooted
+    ap.ingest(_lpn(real, 0xFFFFFFF0), AP, at=at + 0.2)  # alone, then the clock goes on
+    ap.ingest(_lpn(real, last_ms + 10_060), AP, at=at + 0.21)
+    ap.ingest(_lpn(real, 0xFFFFFFF0), AP, at=at + 0.22)
+    ap.ingest(_lpn(real, 0xFFFFFFF0 + 5), AP, at=at + 0.23)
+    assert ap.state.time_boot_ms == last_ms + 10_060 and c.resyncs == 1
