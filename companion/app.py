@@ -41,6 +41,7 @@ from companion.flight import (
 )
 from companion.frames import LocalFrame
 from companion.link.connection import MavlinkConnection
+from companion.link.handshake import schedules
 from companion.link.px4 import Px4Autopilot
 from companion.link.url import LinkError, parse_link_url
 from companion.loop import ControlLoop
@@ -53,7 +54,6 @@ from companion.settings import (
     AutopilotAction,
     LinkSettings,
     LocalFrameRule,
-    handshake_backoff,
     parse_link_section,
 )
 
@@ -124,7 +124,12 @@ class Companion:
                 local_frame=_known_local_frame(self.settings, vehicle),
             )
             ap.pacer = Pacer(lockstep=options.lockstep)
-            ap.backoff, ap.param_backoff = handshake_backoff(self.settings)
+            ap.backoff, ap.param_backoff = schedules(
+                self.settings.handshake_deadline_s,
+                self.settings.handshake_first_wait_s,
+                self.settings.handshake_max_wait_s,
+                self.settings.param_deadline_s,
+            )
             director = FlightDirector(
                 ap,
                 self.settings,

@@ -11,7 +11,6 @@ from enum import StrEnum
 
 from companion.config import FleetConfig, TableReader
 from companion.config.files import read_small_file, user_path
-from companion.link.handshake import Backoff
 from companion.link.latch import DEFAULT_LINK_TIMEOUT_S
 
 
@@ -112,17 +111,6 @@ class LinkSettings:
     link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
     """Autopilot silence (wall s) after which the link may latch another autopilot address and
     its clock may restart (a reboot, which stops the mission). See docs/companion.md."""
-
-
-def handshake_backoff(settings: LinkSettings) -> tuple[Backoff, Backoff]:
-    """Retry schedules of modes/arming and of parameters from ``[link]``."""
-    modes = Backoff(
-        settings.handshake_deadline_s,
-        min(settings.handshake_first_wait_s, settings.handshake_max_wait_s),
-        settings.handshake_max_wait_s,
-    )
-    params = Backoff(settings.param_deadline_s, 1.0, max(1.0, settings.handshake_max_wait_s))
-    return modes, params
 
 
 PX4_COM_OF_LOSS_T_S = 1.0

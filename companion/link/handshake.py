@@ -35,6 +35,15 @@ class Backoff:
             wait = min(wait * 1.5, self.max_wait_s)
 
 
+def schedules(
+    deadline_s: float, first_wait_s: float, max_wait_s: float, param_deadline_s: float
+) -> tuple[Backoff, Backoff]:
+    """Retry schedules of modes/arming and of parameters from ``[link]``'s handshake keys."""
+    modes = Backoff(deadline_s, min(first_wait_s, max_wait_s), max_wait_s)
+    params = Backoff(param_deadline_s, 1.0, max(1.0, max_wait_s))
+    return modes, params
+
+
 PARAM_BACKOFF = Backoff(deadline_s=15.0, first_wait_s=1.0, max_wait_s=3.0)
 """Parameter writes and read-backs before take-off: nothing is urgent then."""
 

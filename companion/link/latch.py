@@ -22,9 +22,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 log = logging.getLogger("companion.link")
 
-DEFAULT_LINK_TIMEOUT_S = 5.0
-"""Silence after which another autopilot may be latched (``[link] link_timeout_s``)."""
-
 FOREIGN_REASONS = ("foreign_address", "foreign_system", "foreign_component")
 
 
@@ -46,6 +43,8 @@ class LinkCounters:
     """Times an autopilot was latched (1 in a normal run; more after silences)."""
     reboots: int = 0
     """Autopilot clock restarts accepted (a reboot, or a clock that stayed unusable)."""
+    resyncs: int = 0
+    """Jumps ahead of the autopilot clock confirmed by the messages after them."""
     by_type: dict[str, int] = field(default_factory=dict)
 
     def drop(self, reason: str, n: int = 1) -> None:
@@ -71,6 +70,7 @@ class LinkCounters:
             "queue_dropped": self.queue_dropped,
             "latches": self.latches,
             "reboots": self.reboots,
+            "resyncs": self.resyncs,
             "dropped": dict(sorted(self.dropped.items())),
         }
 
@@ -83,6 +83,10 @@ class Peer:
     """UDP (host, port) it sends from; None on a serial link."""
     system: int
     component: int
+
+
+DEFAULT_LINK_TIMEOUT_S = 5.0
+"""Autopilot silence after which the link may latch another address (``[link] link_timeout_s``)."""
 
 
 class AutopilotLatch:
