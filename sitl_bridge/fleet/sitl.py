@@ -11,6 +11,7 @@ anything still alive after a grace period is SIGKILLed; the bound ports are then
 from __future__ import annotations
 
 import contextlib
+import csv
 import errno
 import json
 import math
@@ -151,29 +152,38 @@ def mission_offset_s(config: FleetConfig) -> float | None:
 
 
 _AGREED = re.compile(r"fleet start agreed: mission time 0 at fleet time ([0-9.]+)")
-_BRIDGE_UNIX = re.compile(r"bridge time 0 is Unix ([0-9.]+)")
 
 
 def agreed_offset_s(run: SitlRun) -> float | None:
-    """``start = "fleet"``: bridge time of the start the companions agreed (the first one's
-    log line), against the bridge's own Unix time base (lockstep: its fixed epoch)."""
+    """``start = "fleet"``: bridge time of the start the companions agreed. Lockstep: the first
+    companion's log line against the bridge's fixed epoch (exact). Real time: the first flying
+    row of a flight log, its state's boot stamp less the autopilot's boot offset minus its
+    mission time (the bridge's clock may lag the wall clock under load, so no Unix base)."""
     from sitl_bridge.autopilot.timesync import LOCKSTEP_EPOCH_UNIX_US
 
-    fleet_s = None
+    if not run.options.lockstep:
+        return _offset_from_flight_logs(run)
     for child in run.children.values():
         with contextlib.suppress(OSError):
             match = _AGREED.search(child.log.read_text(errors="replace"))
             if match:
-                fleet_s = float(match.group(1))
-                break
-    if fleet_s is None:
-        return None
-    if run.options.lockstep:
-        return fleet_s - LOCKSTEP_EPOCH_UNIX_US / 1e6
-    with contextlib.suppress(OSError):
-        match = _BRIDGE_UNIX.search((run.options.out / "logs" / "bridge.log").read_text())
-        if match:
-            return fleet_s - float(match.group(1))
+                return float(match.group(1)) - LOCKSTEP_EPOCH_UNIX_US / 1e6
+    return None
+
+
+def _offset_from_flight_logs(run: SitlRun) -> float | None:
+    from sitl_bridge.config import load_simulation_config
+
+    boot = load_simulation_config(run.config).sitl.boot_offsets_s
+    for vid, child in run.children.items():
+        for path in sorted(child.flight_log_dir.glob(f"{vid}-*.csv")):
+            if path.name.endswith(".events.csv"):
+                continue
+            with contextlib.suppress(OSError, ValueError, KeyError), path.open() as fh:
+                for row in csv.DictReader(fh):
+                    if row["mode"] == "flying":
+                        bridge_s = float(row["state_boot_ms"]) / 1000.0 - boot.get(vid, 0.0)
+                        return bridge_s - float(row["t"])
     return None
 
 
