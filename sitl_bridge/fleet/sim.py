@@ -16,13 +16,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import ConfigError, ControllerKind, FleetConfig, build_graph, build_mission
+from companion.config import (
+    ConfigError,
+    ControllerKind,
+    ControllerSection,
+    FleetConfig,
+    build_graph,
+    build_mission,
+)
 from companion.control.formation_containment import FleetState, FormationContainmentController
 from companion.control.safety import FilterKind, SafetyFilter
-from companion.control.step import ControlStep
+from companion.control.step import ControlStep, StepResult
 from companion.safety_settings import parse_safety_section
 from sitl_bridge.config import PlantKind, SimulationConfig
 from sitl_bridge.fleet.record import FlightRecord
+from sitl_bridge.vehicle.contract import Plant
 from sitl_bridge.world import build_plant, build_wind
 
 
@@ -84,14 +92,11 @@ def simulate(
     progress: Callable[[float, float], None] | None = None,
 ) -> SimResult:
     control_steps(config, sim)
-    section = config.controller
-    if options.collision_avoidance is not None:
-        section = dataclasses.replace(section, collision_avoidance=options.collision_avoidance)
+    section = _section(config, options)
     kind = options.controller or section.kind
     plant_kind = options.plant or sim.sim.plant
-    graph = build_graph(config)
     mission = build_mission(config)
-    controller = FormationContainmentController(graph, mission, section, kind=kind)
+    controller = FormationContainmentController(build_graph(config), mission, section, kind=kind)
     safety = build_safety_filter(config)
     pipeline = ControlStep(controller, safety, check=False)
     plant = build_plant(config, sim, plant_kind)
@@ -106,66 +111,27 @@ def simulate(
     record = FlightRecord(
         config.ids, tuple(v.role.value for v in config.vehicles), steps // record_every + 1
     )
-    state = FleetState.zeros(n)
-    broadcast = np.zeros((n, 4))
+    state, broadcast = FleetState.zeros(n), np.zeros((n, 4))
     plant.armed = np.ones(n, dtype=bool)
-    noise = sim.sim.state_noise_m
-    # The filter sees what a companion hears: every state one control step old (the mesh
-    # delivers the previous tick's packets), aged dt. With fresh states it would certify less
-    # than a real fleet needs and the sim would flatter it (docs/safety.md).
-    heard = FleetState.zeros(n)
-    ages = np.full(n, dt)
-    first = True
+    heard = _Heard(n, dt, enabled=safety is not None)
 
     wall_start = time.perf_counter()
     for k in range(steps + 1):
         t = k * dt
-        state.position[...] = plant.position
-        if noise > 0.0:
-            state.position += rng.normal(0.0, noise, (n, 3))
-        state.velocity[...] = plant.velocity
-        state.yaw[...] = plant.yaw
-        state.yaw_rate[...] = plant.yaw_rate
-        state.acceleration[...] = broadcast
+        _gather(state, plant, broadcast, rng, sim.sim.state_noise_m)
         out = pipeline.law(t, state, dt)
-        if safety is not None:
-            if first:
-                heard.assign(state)
-                first = False
-            heard.acceleration[...] = broadcast
-        step = pipeline.command(t, out, heard, ages)
-        acceleration, command, info = step.acceleration, step.command, step.safety
-        broadcast[...] = command
-        if safety is not None:
-            heard.assign(state)
+        heard.before(state, broadcast)
+        step = pipeline.command(t, out, heard.state, heard.ages)
+        broadcast[...] = step.command
+        heard.after(state)
         air = wind.sample(t, plant.position, plant.velocity)
-
         if k % record_every == 0:
-            j = record.count
-            record.t[j] = t
-            record.position[j] = plant.position
-            record.velocity[j] = plant.velocity
-            record.yaw[j] = plant.yaw
-            record.yaw_rate[j] = plant.yaw_rate
-            record.desired[j] = out.desired
-            record.error[j] = out.error
-            record.sigma[j] = out.sigma
-            record.gains[j] = out.gains
-            record.command[j] = command
-            record.yaw_rate_command[j] = out.yaw_rate
-            record.saturated[j] = out.saturated.any(axis=1)
-            record.wind[j] = air
-            record.tilt[j] = plant.tilt
-            if safety is not None:
-                record.safety_intervened[j] = info.intervened
-                record.safety_correction[j] = info.correction
-                record.safety_fallback[j] = info.infeasible
-            record.count += 1
+            _record(record, t, plant, step, air)
             if progress is not None:
                 progress(t, duration)
         if k == steps:
             break
-        plant.setpoint.acceleration = acceleration
+        plant.setpoint.acceleration = step.acceleration
         plant.setpoint.yaw_rate = out.yaw_rate
         plant.step(dt, air)
     wall = time.perf_counter() - wall_start
@@ -178,3 +144,74 @@ def simulate(
         section.collision_avoidance,
         FilterKind.OFF if safety is None else FilterKind.CBF,
     )
+
+
+def _section(config: FleetConfig, options: RunOptions) -> ControllerSection:
+    """``[controller]`` with the run's override of ``collision_avoidance``."""
+    if options.collision_avoidance is None:
+        return config.controller
+    return dataclasses.replace(config.controller, collision_avoidance=options.collision_avoidance)
+
+
+class _Heard:
+    """What a companion hears, for the filter: every state one control step old, aged dt.
+
+    The mesh delivers the previous tick's packets; with fresh states the filter would certify
+    less than a real fleet needs and the sim would flatter it (docs/safety.md). On the first
+    step it hears the first states. Without a filter nothing is kept.
+    """
+
+    def __init__(self, n: int, dt: float, *, enabled: bool) -> None:
+        self.state = FleetState.zeros(n)
+        self.ages = np.full(n, dt)
+        self._enabled = enabled
+        self._first = True
+
+    def before(self, state: FleetState, broadcast: np.ndarray) -> None:
+        """Ready for this step's filter: last step's states with last step's broadcasts."""
+        if self._enabled:
+            if self._first:
+                self.state.assign(state)
+                self._first = False
+            self.state.acceleration[...] = broadcast
+
+    def after(self, state: FleetState) -> None:
+        """This step's states become what the next step hears."""
+        if self._enabled:
+            self.state.assign(state)
+
+
+def _gather(state: FleetState, plant: Plant, broadcast: np.ndarray, rng, noise: float) -> None:
+    """What the law sees: the plant's states (position with the configured noise) and the
+    commands every vehicle broadcast last step."""
+    state.position[...] = plant.position
+    if noise > 0.0:
+        state.position += rng.normal(0.0, noise, state.position.shape)
+    state.velocity[...] = plant.velocity
+    state.yaw[...] = plant.yaw
+    state.yaw_rate[...] = plant.yaw_rate
+    state.acceleration[...] = broadcast
+
+
+def _record(record: FlightRecord, t: float, plant: Plant, step: StepResult, air) -> None:
+    """One row of the flight record: the plant, the law's internals, what was sent."""
+    j, out = record.count, step.output
+    record.t[j] = t
+    record.position[j] = plant.position
+    record.velocity[j] = plant.velocity
+    record.yaw[j] = plant.yaw
+    record.yaw_rate[j] = plant.yaw_rate
+    record.desired[j] = out.desired
+    record.error[j] = out.error
+    record.sigma[j] = out.sigma
+    record.gains[j] = out.gains
+    record.command[j] = step.command
+    record.yaw_rate_command[j] = out.yaw_rate
+    record.saturated[j] = out.saturated.any(axis=1)
+    record.wind[j] = air
+    record.tilt[j] = plant.tilt
+    if step.safety is not None:
+        record.safety_intervened[j] = step.safety.intervened
+        record.safety_correction[j] = step.safety.correction
+        record.safety_fallback[j] = step.safety.infeasible
+    record.count += 1
