@@ -311,9 +311,9 @@ class Companion:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
             errors += [f"mesh: {vid} lost" for vid in lost]
-        s = self.bus.stats()
-        pending = self.director.operator_pending
-        out["bus"] = {"queued": s.queued, "pending": pending, "refused": dict(s.refused)}
+        s, pending = self.bus.stats(), self.director.operator_pending
+        got = s.commands_delivered + s.commands_rejected - s.refused.get("overflow", 0)
+        out["bus"] = {"received": got, "queued": s.queued, "pending": pending, "refused": s.refused}
         if loop.stats.non_finite_commands:
             errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
         out["errors"] = errors

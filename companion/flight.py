@@ -132,9 +132,9 @@ class FlightDirector:
         self._pending = (action, reply)
 
     @property
-    def operator_pending(self) -> bool:
-        """An operator request waits for the flight loop (for telemetry)."""
-        return self._pending is not None
+    def operator_pending(self) -> str | None:
+        """The operator request waiting for the flight loop (``start``/``hold``/``land``)."""
+        return None if self._pending is None else _name(self._pending[0])
 
     def _refusal(self, action: AutopilotAction | str) -> str | None:
         """Why ``action`` cannot be carried out now (None: it can)."""
