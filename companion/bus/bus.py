@@ -410,18 +410,27 @@ class OperatorBus:
                 await client.publish(
                     self.topics.status, self._status_payload("online"), qos=1, retain=True
                 )
-            for _ in range(min(len(self._acks), _ACKS_PER_ROUND)):
-                await client.publish(self.topics.ack, self._acks[0], qos=1)
-                self._acks.popleft()
-                self._acks_published += 1
             if self._acks:
-                self._wake.set()  # more after the telemetry
+                await self._publish_acks(client)
             now = loop.time()
             if self._telemetry is not None and now >= next_telemetry:
                 payload, self._telemetry = self._telemetry, None
                 await client.publish(self.topics.telemetry, payload, qos=self.settings.qos)
                 self._telemetry_published += 1
                 next_telemetry = now + period
+
+    async def _publish_acks(self, client: aiomqtt.Client) -> None:
+        """Up to 32 acks in flight at once (in order: paho sends them as they are issued), so a
+        flood is answered at one broker round trip per batch, not per ack."""
+        batch = [self._acks.popleft() for _ in range(min(len(self._acks), _ACKS_PER_ROUND))]
+        try:
+            await asyncio.gather(*(client.publish(self.topics.ack, p, qos=1) for p in batch))
+        except BaseException:
+            self._acks.extendleft(reversed(batch))  # sent again after reconnecting
+            raise
+        self._acks_published += len(batch)
+        if self._acks:
+            self._wake.set()  # more after the telemetry
 
 
 def _first_error(exc: BaseException) -> str:

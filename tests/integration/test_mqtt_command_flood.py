@@ -86,6 +86,7 @@ async def test_a_signed_fleet_acts_only_on_commands_signed_for_the_topic(tmp_pat
         await w.publish(F1, make("stale", sent=now - 60.0))
         await w.publish(F1, make("good"))
         acks = {a["id"]: a for a in await _acks(w, 5)}
+        assert await until(lambda: bus.stats().queued == 1)
         assert bus.next_command_nowait().id == "good" and bus.next_command_nowait() is None
         acks.update({a["id"]: a for a in await _acks(w, 1)})
         assert acks["good"]["ok"] is True
