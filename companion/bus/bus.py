@@ -173,6 +173,7 @@ class OperatorBus:
                         retain=True,
                     )
         self._closing = True
+        self._wake.set()  # a publisher that swallowed its cancel sees _closing and returns
         for _ in range(3) if self._supervisor is not None else ():
             # Cancelling lets aiomqtt send DISCONNECT (so the will is not published); a broker
             # that no longer answers gets another cancel rather than holding up shutdown. On
@@ -396,7 +397,7 @@ class OperatorBus:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.settings.telemetry_hz
         next_telemetry = 0.0
-        while True:
+        while not self._closing:  # not only a cancel: aiomqtt's wait_for may swallow one
             timeout = None
             if self._telemetry is not None:
                 timeout = max(0.0, next_telemetry - loop.time())
