@@ -173,6 +173,7 @@ class OperatorBus:
                         retain=True,
                     )
         self._closing = True
+        self._wake.set()  # a publisher that swallowed its cancel sees _closing and returns
         for _ in range(3) if self._supervisor is not None else ():
             # Cancelling lets aiomqtt send DISCONNECT (so the will is not published); a broker
             # that no longer answers gets another cancel rather than holding up shutdown. On
@@ -396,7 +397,7 @@ class OperatorBus:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.settings.telemetry_hz
         next_telemetry = 0.0
-        while True:
+        while not self._closing:  # not only a cancel: aiomqtt's wait_for may swallow one
             timeout = None
             if self._telemetry is not None:
                 timeout = max(0.0, next_telemetry - loop.time())
@@ -410,18 +411,27 @@ class OperatorBus:
                 await client.publish(
                     self.topics.status, self._status_payload("online"), qos=1, retain=True
                 )
-            for _ in range(min(len(self._acks), _ACKS_PER_ROUND)):
-                await client.publish(self.topics.ack, self._acks[0], qos=1)
-                self._acks.popleft()
-                self._acks_published += 1
             if self._acks:
-                self._wake.set()  # more after the telemetry
+                await self._publish_acks(client)
             now = loop.time()
             if self._telemetry is not None and now >= next_telemetry:
                 payload, self._telemetry = self._telemetry, None
                 await client.publish(self.topics.telemetry, payload, qos=self.settings.qos)
                 self._telemetry_published += 1
                 next_telemetry = now + period
+
+    async def _publish_acks(self, client: aiomqtt.Client) -> None:
+        """Up to 32 acks in flight at once (in order: paho sends them as they are issued), so a
+        flood is answered at one broker round trip per batch, not per ack."""
+        batch = [self._acks.popleft() for _ in range(min(len(self._acks), _ACKS_PER_ROUND))]
+        try:
+            await asyncio.gather(*(client.publish(self.topics.ack, p, qos=1) for p in batch))
+        except BaseException:
+            self._acks.extendleft(reversed(batch))  # sent again after reconnecting
+            raise
+        self._acks_published += len(batch)
+        if self._acks:
+            self._wake.set()  # more after the telemetry
 
 
 def _first_error(exc: BaseException) -> str:
