@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.link import signature
 from companion.link.transport import open_transport
 from companion.link.url import LinkUrl
 
@@ -52,6 +53,7 @@ class MavlinkConnection:
         self.counters = LinkCounters()
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        signature.install(self._mav)  # pymavlink's own check lets a forged frame block the link
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("MAVLink signing keys are 32 bytes")

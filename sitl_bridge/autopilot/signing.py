@@ -14,6 +14,8 @@ from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.link import signature
+
 PX4_UNSIGNED_ALLOWED = ("HEARTBEAT", "RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
 """Messages PX4 accepts unsigned on a signed link."""
 
@@ -53,6 +55,7 @@ def apply_key(mav: mavlink.MAVLink, key: bytes | None, allowed_ids: frozenset[in
         signing.sign_outgoing = False
         signing.allow_unsigned_callback = None
         return
+    signature.install(mav)  # pymavlink's own check lets a forged frame block the link
     signing.secret_key = bytes(key)
     signing.sign_outgoing = True
     signing.timestamp = max(signing.timestamp, signing_timestamp())

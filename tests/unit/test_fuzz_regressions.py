@@ -23,6 +23,9 @@ from companion.link.url import parse_link_url
 from companion.mesh.settings import parse_mesh_section
 from companion.recorder import parse_recorder_section
 from companion.settings import parse_link_section
+from sitl_bridge.autopilot import signing
+from sitl_bridge.autopilot.counters import Counters
+from sitl_bridge.autopilot.link import Link
 from sitl_bridge.config import load_simulation_config
 from tests.conftest import minimal_fleet
 
@@ -160,3 +163,56 @@ def test_a_home_folder_of_no_user_is_a_config_error(section, key, parse):
     config = _fleet_naming(section, key, "~nosuchuser-quadfleet/k")
     with pytest.raises(ConfigError, match=rf"{section}\.{key}: cannot expand .*no such user"):
         parse(config)
+
+
+# -- MAVLink signing: a forged frame must not block the genuine stream ------------------------
+
+KEY = bytes(range(32))
+
+
+def _signed(key: bytes, timestamp: int, msg) -> bytes:
+    tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    tx.signing.secret_key, tx.signing.sign_outgoing = key, True
+    tx.signing.timestamp = timestamp
+    return msg.pack(tx)
+
+
+def _forgery_then_genuine(now: int) -> list[bytes]:
+    pos = mavlink.MAVLink_local_position_ned_message
+    return [
+        _signed(KEY, now + 1, pos(1000, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+        _signed(bytes(32), now + 10**15, pos(1010, 9.0, 9.0, 9.0, 0.0, 0.0, 0.0)),  # no key
+        _signed(KEY, now + 2, pos(1020, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+        _signed(KEY, now + 2, pos(1030, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0)),  # a replay of + 2
+    ]
+
+
+async def test_a_forged_signed_frame_does_not_block_the_companions_link():
+    """pymavlink records a stream's timestamp before it checks the signature: one forged frame
+    stamped far ahead made every genuine frame after it 'old' (a one-datagram DoS)."""
+    link = MavlinkConnection(parse_link_url("udpin://0.0.0.0:14540"), 1, signing_key=KEY)
+    transport = UdpTransport(link.url)
+    link._transport = transport
+    ap = Px4Autopilot(link, 1, local_frame=frames.LocalFrame((0.0, 0.0, 0.0)))
+    task = asyncio.ensure_future(ap.receive())
+    seen = []
+    try:
+        for data in _forgery_then_genuine(link.codec.signing.timestamp):
+            transport.datagram_received(data, AUTOPILOT)
+            for _ in range(8):
+                await asyncio.sleep(0)
+            seen.append(None if ap.state is None else ap.state.time_boot_ms)
+    finally:
+        task.cancel()
+    assert seen == [1000, 1000, 1020, 1020]
+    assert link.counters.bad_signature == 2
+
+
+def test_a_forged_signed_frame_does_not_block_the_bridges_link():
+    link = Link("api", 1, None, lambda *_: None, Counters())
+    signing.apply_key(link.mav, KEY, frozenset())
+    got = [
+        [m.time_boot_ms for m in link.decode(data)]
+        for data in _forgery_then_genuine(link.mav.signing.timestamp)
+    ]
+    assert got == [[1000], [], [1020], []]
