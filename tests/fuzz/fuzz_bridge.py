@@ -24,6 +24,7 @@ with atheris.instrument_imports(include=runner.INSTRUMENTED):
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion.config import parse_fleet_config
+    from companion.link import signature
     from sitl_bridge.autopilot import receiver, signing
     from sitl_bridge.bridge.core import Bridge
     from sitl_bridge.bridge.endpoints import resolve_endpoints
@@ -138,6 +139,7 @@ def _check_finite(bridge: Bridge) -> None:
 def _reference(signed: bool) -> mavlink.MAVLink:
     ref = mavlink.MAVLink(None)
     ref.robust_parsing = True
+    signature.install(ref)  # the link ends' check (pymavlink's lets a forgery block a stream)
     if signed:
         allowed = signing.message_ids(SETUPS[1][1].sitl.unsigned_allowed)
         ref.signing.secret_key = KEY

@@ -24,7 +24,7 @@ with atheris.instrument_imports(include=runner.INSTRUMENTED):
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion import frames
-    from companion.link import connection
+    from companion.link import connection, signature
     from companion.link.connection import MavlinkConnection
     from companion.link.px4 import Px4Autopilot
     from companion.link.transport import UdpTransport
@@ -76,6 +76,7 @@ def _reference(signing: bool, timestamp: int) -> mavlink.MAVLink:
     accepted (it sees the same bytes, so its signing stream state evolves the same way)."""
     ref = mavlink.MAVLink(None)
     ref.robust_parsing = True
+    signature.install(ref)  # the link ends' check (pymavlink's lets a forgery block a stream)
     if signing:
         ref.signing.secret_key = KEY
         ref.signing.timestamp = timestamp
