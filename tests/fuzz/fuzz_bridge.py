@@ -193,72 +193,77 @@ def one_input(data: bytes) -> None:
         _check_finite(bridge)
 
 
-def seeds() -> dict[str, bytes]:
-    """A ground station's and a companion's real traffic (pymavlink-encoded)."""
-    m, nan = mavlink, float("nan")
-    enc = lambda msg, flags=ops.SIGN_NONE: ops.encode_frame(TARGETS, msg, flags)  # noqa: E731
-    cmd = lambda c, *p: m.MAVLink_command_long_message(1, 1, c, 0, *p, *[0.0] * (7 - len(p)))  # noqa: E731
-    accel = m.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, 1, 3135, nan, nan, nan, nan, nan, nan, 0.0, 0.0, -0.5, nan, 0.1
-    )
+NAN = float("nan")
+ACCEL = mavlink.MAVLink_set_position_target_local_ned_message(
+    0, 1, 1, 1, 3135, NAN, NAN, NAN, NAN, NAN, NAN, 0.0, 0.0, -0.5, NAN, 0.1
+)
+
+
+def _enc(msg, flags: int = ops.SIGN_NONE) -> bytes:
+    return ops.encode_frame(TARGETS, msg, flags)
+
+
+def _cmd(command: int, *params: float):
+    p = [*params, *[0.0] * (7 - len(params))]
+    return mavlink.MAVLink_command_long_message(1, 1, command, 0, *p)
+
+
+def _flight_seeds() -> dict[str, bytes]:
+    """A ground station's session: boot traffic, takeoff and land, offboard acceleration."""
+    m = mavlink
     boot = b"".join(
-        enc(x)
+        _enc(x)
         for x in (
             m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
             m.MAVLink_param_request_list_message(1, 1),
             m.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1),
             m.MAVLink_timesync_message(0, 123456789),
             m.MAVLink_ping_message(1000, 1, 0, 0),
-            cmd(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
-            cmd(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 20000),
+            _cmd(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+            _cmd(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 20000),
         )
     )
     takeoff = (
-        enc(cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1))
-        + enc(cmd(m.MAV_CMD_NAV_TAKEOFF, *[nan] * 7))
+        _enc(_cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        + _enc(_cmd(m.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7))
         + ops.encode_wait(31) * 3
-        + enc(cmd(m.MAV_CMD_NAV_LAND, *[nan] * 7))
+        + _enc(_cmd(m.MAV_CMD_NAV_LAND, *[NAN] * 7))
         + ops.encode_wait(20)
     )
     offboard = (
-        enc(accel) * 3
-        + enc(cmd(m.MAV_CMD_DO_SET_MODE, 129, 6, 0))
+        _enc(ACCEL) * 3
+        + _enc(_cmd(m.MAV_CMD_DO_SET_MODE, 129, 6, 0))
         + ops.encode_wait(2)
-        + enc(cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1))
-        + (enc(accel) + ops.encode_wait(2)) * 10
+        + _enc(_cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        + (_enc(ACCEL) + ops.encode_wait(2)) * 10
     )
-    params = enc(m.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 1.2, 9)) + enc(
+    return {"boot": b"\x00" + boot, "takeoff": b"\x00" + takeoff, "offboard": b"\x00" + offboard}
+
+
+def seeds() -> dict[str, bytes]:
+    """A ground station's and a companion's real traffic (pymavlink-encoded)."""
+    m = mavlink
+    arm = _cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    params = _enc(m.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 1.2, 9)) + _enc(
         m.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", 0.0, 6)
     )
-    cmd_int = enc(
+    cmd_int = _enc(
         m.MAVLink_command_int_message(
-            1, 1, 6, m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, nan, 473977420, 85455940, 10.0
+            1, 1, 6, m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, NAN, 473977420, 85455940, 10.0
         )
     )
-    setup_signing = enc(m.MAVLink_setup_signing_message(1, 1, list(KEY), 10**11))
-    signed = (
-        b"".join(
-            ops.encode_frame(TARGETS, x, ops.SIGN_KEY)
-            for x in (
-                cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-                accel,
-                cmd(m.MAV_CMD_DO_SET_MODE, 129, 6, 0),
-            )
-        )
-        + enc(cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1))
-        + ops.encode_wait(5)
+    setup_signing = _enc(m.MAVLink_setup_signing_message(1, 1, list(KEY), 10**11))
+    signed = b"".join(
+        _enc(x, ops.SIGN_KEY) for x in (arm, ACCEL, _cmd(m.MAV_CMD_DO_SET_MODE, 129, 6, 0))
     )
     tx = m.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
-    raw = ops.encode_raw(cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1).pack(tx)) + ops.encode_wait(3)
     return {
-        "boot": b"\x00" + boot,
-        "takeoff": b"\x00" + takeoff,
-        "offboard": b"\x00" + offboard,
+        **_flight_seeds(),
         "params": b"\x00" + params,
-        "reposition": b"\x00" + enc(cmd(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)) + cmd_int,
+        "reposition": b"\x00" + _enc(arm) + cmd_int,
         "setup_signing": b"\x00" + setup_signing + params,
-        "signed": b"\x01" + signed,
-        "raw": b"\x00" + raw,
+        "signed": b"\x01" + signed + _enc(arm) + ops.encode_wait(5),
+        "raw": b"\x00" + ops.encode_raw(arm.pack(tx)) + ops.encode_wait(3),
     }
 
 
