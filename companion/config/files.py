@@ -1,8 +1,9 @@
 """Files a fleet file names (key files, password files, log folders): read safely, one-line errors.
 
 A fleet file is hostile input too: it may name a FIFO (a read blocks forever), ``/dev/zero``
-(a read never ends), a directory, a binary file, or ``~nobody/...`` (``expanduser`` raises
-RuntimeError). Every such case is a :class:`ConfigError` naming the key.
+(a read never ends), a directory, a binary file, a NUL character (``ValueError`` from every OS
+call), or ``~nobody/...`` (``expanduser`` raises RuntimeError). Every such case is a
+:class:`ConfigError` naming the key.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ MAX_SECRET_BYTES = 4096
 
 def user_path(r: TableReader, key: str, text: str, base: Path | None = None) -> Path:
     """``text`` with ``~`` expanded, relative to ``base`` (the fleet file's folder) if given."""
+    if "\0" in text:  # TOML allows "\u0000"; the OS calls would raise ValueError
+        r.fail(key, "contains a NUL character")
     try:
         path = Path(text).expanduser()
     except RuntimeError:

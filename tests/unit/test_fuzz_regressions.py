@@ -148,6 +148,24 @@ def test_a_binary_link_signing_key_file_is_a_config_error(odd_files):
         parse_link_section(config)
 
 
+PATH_KEYS = [
+    ("recorder", "dir", parse_recorder_section),
+    ("mesh", "key_file", parse_mesh_section),
+    ("sitl", "signing_key_file", load_simulation_config),
+    ("link", "signing_key_file", parse_link_section),
+    ("mqtt", "password_file", parse_mqtt_section),
+    ("mqtt", "ca_file", parse_mqtt_section),
+]
+
+
+@pytest.mark.parametrize(("section", "key", "parse"), PATH_KEYS)
+def test_a_path_with_a_nul_character_is_a_config_error(section, key, parse):
+    """TOML's "\\u0000" gave ValueError from os.stat in [mqtt] and was accepted as a log folder."""
+    config = _fleet_naming(section, key, "a\0b")
+    with pytest.raises(ConfigError, match=rf"^{section}\.{key}: contains a NUL character$"):
+        parse(config)
+
+
 @pytest.mark.parametrize(
     ("section", "key", "parse"),
     [
