@@ -11,7 +11,6 @@ message is not one line.
 
 from __future__ import annotations
 
-import atexit
 import importlib
 import os
 import shutil
@@ -52,10 +51,22 @@ SANDBOX_FILES = {
 }
 
 
+SANDBOX_PREFIX = "quadfleet-fuzz-fleet-"
+
+
 def _sandbox() -> Path:
-    """A private folder with every kind of file a fleet file could name; the cwd from now."""
-    folder = Path(tempfile.mkdtemp(prefix="fuzz-fleet-"))
-    atexit.register(shutil.rmtree, folder, True)
+    """A private folder with every kind of file a fleet file could name; the cwd from now.
+
+    libFuzzer ends the process without Python's atexit, so each run removes the folders of
+    earlier runs whose process is gone (the folder's name ends with its pid)."""
+    tmp = Path(tempfile.gettempdir())
+    for old in tmp.glob(f"{SANDBOX_PREFIX}*"):
+        pid = old.name.removeprefix(SANDBOX_PREFIX)
+        if pid.isdigit() and not Path(f"/proc/{pid}").exists():
+            shutil.rmtree(old, ignore_errors=True)
+    folder = tmp / f"{SANDBOX_PREFIX}{os.getpid()}"
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(mode=0o700)
     for name, (data, mode) in SANDBOX_FILES.items():
         (folder / name).write_bytes(data)
         (folder / name).chmod(mode)
