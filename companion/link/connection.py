@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.link import signature
 from companion.link.latch import DEFAULT_LINK_TIMEOUT_S, AutopilotLatch, LinkCounters, Peer
 from companion.link.transport import open_transport
 from companion.link.url import LinkUrl
@@ -25,7 +26,7 @@ _SIGNING_EPOCH_US = 1_420_070_400 * 1_000_000  # 2015-01-01, MAVLink's signing e
 YIELD_EVERY_CHUNKS = 32
 """Receiving hands the event loop back at least this often, however full its queue."""
 
-__all__ = ["COMPANION_COMPONENT", "LinkCounters", "MavlinkConnection", "guard_signature_check"]
+__all__ = ["COMPANION_COMPONENT", "LinkCounters", "MavlinkConnection"]
 
 
 class MavlinkConnection:
@@ -52,6 +53,7 @@ class MavlinkConnection:
         self.counters = LinkCounters()
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        signature.install(self._mav)  # pymavlink's own check lets a forged frame block the link
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("MAVLink signing keys are 32 bytes")
@@ -60,7 +62,6 @@ class MavlinkConnection:
             self._mav.signing.link_id = 0
             self._mav.signing.timestamp = self._signing_now()
             self._mav.signing.allow_unsigned_callback = _refuse_unsigned
-            guard_signature_check(self._mav)
         self.latch = AutopilotLatch(
             system_id if autopilot_system is None else autopilot_system,
             self.counters,
@@ -175,30 +176,3 @@ class MavlinkConnection:
 def _refuse_unsigned(_mav, _msg_id: int) -> bool:
     """No exceptions: PX4 signs every message it sends once it has a key."""
     return False
-
-
-def guard_signature_check(mav: mavlink.MAVLink) -> None:
-    """Make a frame that fails verification leave the replay window as it was.
-
-    pymavlink records a stream's timestamp before it compares the signature, so one forged
-    frame with a far-future timestamp would make every genuine frame of that stream "old"
-    (MAVLink's C library checks the signature first). Wraps this codec's check to restore it.
-    """
-    if getattr(mav, "_signature_guarded", False):
-        return
-    original = mav.check_signature
-
-    def checked(msgbuf, src_system: int, src_component: int) -> bool:
-        streams = mav.signing.stream_timestamps
-        key = (msgbuf[-13], src_system, src_component)
-        before = streams.get(key)
-        ok = original(msgbuf, src_system, src_component)
-        if not ok:
-            if before is None:
-                streams.pop(key, None)
-            else:
-                streams[key] = before
-        return ok
-
-    mav.check_signature = checked
-    mav._signature_guarded = True

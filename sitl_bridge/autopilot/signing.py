@@ -16,7 +16,7 @@ from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.link.connection import guard_signature_check
+from companion.link import signature
 
 PX4_UNSIGNED_ALLOWED = ("RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
 """Messages PX4 accepts unsigned on a signed link (``unsigned_messages[]`` in PX4's
@@ -58,7 +58,7 @@ def apply_key(mav: mavlink.MAVLink, key: bytes | None, allowed_ids: frozenset[in
         signing.sign_outgoing = False
         signing.allow_unsigned_callback = None
         return
-    guard_signature_check(mav)  # a forged frame must not poison the replay window
+    signature.install(mav)  # pymavlink's own check lets a forged frame block the link
     signing.secret_key = bytes(key)
     signing.sign_outgoing = True
     signing.timestamp = max(signing.timestamp, signing_timestamp())
