@@ -29,7 +29,7 @@ LAZY = (
     "companion.mesh.settings",
     "companion.recorder",
     "companion.settings",
-    "sitl_bridge.fleet.sweep_config",
+    "sitl_bridge.fleet.sweep.config",
 )
 
 with atheris.instrument_imports(include=runner.INSTRUMENTED):

@@ -4,7 +4,6 @@ behaviour (the crash inputs themselves are ``tests/fuzz/corpus/*/regress-*``; do
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 import os
@@ -18,7 +17,6 @@ from companion.bus.messages import CommandError, parse_command
 from companion.config import ConfigError, parse_fleet_config
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Autopilot
-from companion.link.transport import UdpTransport
 from companion.link.url import parse_link_url
 from companion.mesh.settings import parse_mesh_section
 from companion.recorder import parse_recorder_section
@@ -32,30 +30,29 @@ from tests.conftest import minimal_fleet
 AUTOPILOT = ("127.0.0.1", 14580)
 
 
-async def _autopilot_fed(messages) -> Px4Autopilot:
-    """A Px4Autopilot whose link's real UDP transport received ``messages`` (no socket)."""
+def _heartbeat():
+    """The autopilot's first HEARTBEAT: the link latches it before it admits anything else."""
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0x1D, 0, 3, 3
+    )
+
+
+def _autopilot_fed(messages) -> Px4Autopilot:
+    """A Px4Autopilot whose whole receive path (latch, clock rules, telemetry) took ``messages``
+    from the autopilot's address, after its first HEARTBEAT (no socket)."""
     link = MavlinkConnection(parse_link_url("udpin://0.0.0.0:14540"), 1)
-    transport = UdpTransport(link.url)
-    link._transport = transport
     ap = Px4Autopilot(link, 1, local_frame=frames.LocalFrame((0.0, 0.0, 0.0)))
-    task = asyncio.ensure_future(ap.receive())
     tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    try:
-        for msg in messages:
-            transport.datagram_received(msg.pack(tx), AUTOPILOT)
-            for _ in range(8):
-                await asyncio.sleep(0)
-        assert not task.done()
-    finally:
-        task.cancel()
+    for msg in [_heartbeat(), *messages]:
+        ap.ingest(msg.pack(tx), AUTOPILOT)
     return ap
 
 
-async def test_attitude_with_nan_rates_leaves_the_state_finite():
+def test_attitude_with_nan_rates_leaves_the_state_finite():
     """fuzz_mavlink: an ATTITUDE with NaN yawspeed made the state's yaw rate NaN, which the
     control law and the mesh would then have flown on. The last good attitude is kept."""
     good = mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.5, 0.0, 0.0, 0.2)
-    ap = await _autopilot_fed(
+    ap = _autopilot_fed(
         [
             good,
             mavlink.MAVLink_attitude_message(1010, 0.0, 0.0, 0.5, 0.0, 0.0, math.nan),
@@ -205,23 +202,17 @@ def _forgery_then_genuine(now: int) -> list[bytes]:
     ]
 
 
-async def test_a_forged_signed_frame_does_not_block_the_companions_link():
+def test_a_forged_signed_frame_does_not_block_the_companions_link():
     """pymavlink records a stream's timestamp before it checks the signature: one forged frame
     stamped far ahead made every genuine frame after it 'old' (a one-datagram DoS)."""
     link = MavlinkConnection(parse_link_url("udpin://0.0.0.0:14540"), 1, signing_key=KEY)
-    transport = UdpTransport(link.url)
-    link._transport = transport
     ap = Px4Autopilot(link, 1, local_frame=frames.LocalFrame((0.0, 0.0, 0.0)))
-    task = asyncio.ensure_future(ap.receive())
+    now = link.codec.signing.timestamp
+    ap.ingest(_signed(KEY, now, _heartbeat()), AUTOPILOT)  # the link latches its autopilot
     seen = []
-    try:
-        for data in _forgery_then_genuine(link.codec.signing.timestamp):
-            transport.datagram_received(data, AUTOPILOT)
-            for _ in range(8):
-                await asyncio.sleep(0)
-            seen.append(None if ap.state is None else ap.state.time_boot_ms)
-    finally:
-        task.cancel()
+    for data in _forgery_then_genuine(now):
+        ap.ingest(data, AUTOPILOT)
+        seen.append(None if ap.state is None else ap.state.time_boot_ms)
     assert seen == [1000, 1000, 1020, 1020]
     assert link.counters.bad_signature == 2
 
