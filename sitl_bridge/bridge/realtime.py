@@ -3,12 +3,16 @@
 Ticks are scheduled on the event loop's monotonic clock. A late tick is caught up (physics and
 commander run for every missed tick, telemetry goes out once, at the last); more than
 :data:`MAX_CATCH_UP` ticks behind, the backlog is dropped and counted, so simulated time then
-runs slower than the wall clock instead of bursting.
+runs slower than the wall clock instead of bursting. Before every tick, caught up or not, the
+sockets are drained (``drain``), so each tick acts on the newest setpoint that has arrived, as a
+real PX4's receiver thread would (see :mod:`.udp` for what reading one datagram per event-loop
+iteration did under load).
 """
 
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sitl_bridge.bridge.core import Bridge
@@ -28,7 +32,11 @@ class RealtimeStats:
 
 
 async def run_realtime(
-    bridge: Bridge, stop: asyncio.Event, until_us: int | None, stats: RealtimeStats
+    bridge: Bridge,
+    stop: asyncio.Event,
+    until_us: int | None,
+    stats: RealtimeStats,
+    drain: Callable[[], None] | None = None,
 ) -> None:
     loop = asyncio.get_running_loop()
     dt = bridge.dt
@@ -49,6 +57,8 @@ async def run_realtime(
             start += skipped * dt
             due = MAX_CATCH_UP
         for k in range(due):
+            if drain is not None:
+                drain()
             bridge.step(emit=k == due - 1)
             done += 1
             if until_us is not None and bridge.now_us >= until_us:

@@ -24,6 +24,7 @@ from sitl_bridge.bridge.endpoints import VehicleEndpoints
 from sitl_bridge.bridge.lockstep import LockstepGate, run_lockstep
 from sitl_bridge.bridge.realtime import RealtimeStats, run_realtime
 from sitl_bridge.bridge.truth import TruthWriter
+from sitl_bridge.bridge.udp import DrainingEndpoint
 from sitl_bridge.config import ClockMode, SimulationConfig
 
 log = logging.getLogger("sitl_bridge")
@@ -81,15 +82,12 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-async def _open_links(bridge: Bridge, spec: RunSpec) -> list:
-    loop = asyncio.get_running_loop()
+async def _open_links(bridge: Bridge, spec: RunSpec) -> list[DrainingEndpoint]:
     opened = []
     try:
         for link, bind in bridge.make_links(spec.endpoints):
             try:
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda lk=link: lk, local_addr=bind
-                )
+                transport = await DrainingEndpoint.open(link, bind)
             except OSError as exc:
                 raise StartError(
                     f"cannot bind UDP {bind[0]}:{bind[1]} ({exc.strerror or exc}); "
@@ -135,6 +133,10 @@ async def serve(spec: RunSpec, ready=None) -> dict:
             ready(bridge)
         until = None if spec.duration_s is None else round(spec.duration_s * 1e6)
 
+        def drain() -> None:
+            for t in transports:
+                t.drain()
+
         def extra() -> dict:
             out = {"realtime": vars(rt_stats).copy()} if gate is None else {}
             if gate is not None:
@@ -158,7 +160,7 @@ async def serve(spec: RunSpec, ready=None) -> dict:
             if gate is not None:
                 await run_lockstep(bridge, gate, stop, until)
             else:
-                await run_realtime(bridge, stop, until, rt_stats)
+                await run_realtime(bridge, stop, until, rt_stats, drain)
             keeper.cancel()
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
