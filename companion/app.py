@@ -34,6 +34,7 @@ from companion.control.formation_containment import FormationContainmentControll
 from companion.control.safety import SafetyFilter, parse_safety_section
 from companion.flight import FlightDirector, FlightError, FlightPhase, TakeoverRefused
 from companion.frames import LocalFrame
+from companion.health import HEALTH_COLUMNS, LoopHealth, health_telemetry
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Autopilot
 from companion.link.url import LinkError, parse_link_url
@@ -138,6 +139,7 @@ class Companion:
                 policy=policy,
                 recorder=recorder,
                 safety=_safety_filter(config),
+                health=LoopHealth.for_fleet(config),
             )
             mqtt = parse_mqtt_section(config)
             bus = None
@@ -310,6 +312,7 @@ class Companion:
             "latency_p99_ms": 1e3 * p99 if math.isfinite(p99) else None,
             "deadline_misses": loop.stats.deadline_misses,
         }
+        out["health"] = health_telemetry(loop.health, self.director)
         if self.mesh is not None:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
@@ -343,7 +346,7 @@ class Companion:
             mission.formation.switch_to(command.formation, at)
 
 
-SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback")
+SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback", *HEALTH_COLUMNS)
 """Recorder columns written from the safety filter's verdict each step."""
 
 

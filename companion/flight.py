@@ -74,6 +74,9 @@ class FlightDirector:
         self.events: asyncio.Queue[str] = asyncio.Queue()
         self._start_request = asyncio.Event()
         self._operator: asyncio.Queue[AutopilotAction | str] = asyncio.Queue()
+        self.health_hold: str | None = None
+        """Why the loop's watchdog has the vehicle in PX4 Hold (None: it has not)."""
+        self._health_wanted: str | None = None
         self.setup_done = asyncio.Event()
         """Streams and parameters are set: the control loop may start answering lockstep ticks
         (until then the bridge's clock waits, so setup lands on the same tick in every run)."""
@@ -94,6 +97,14 @@ class FlightDirector:
         if at_unix is not None and self.settings.start is StartRule.COMMAND:
             self.clock.start_at_unix = at_unix
         self._start_request.set()
+
+    def request_health_hold(self, why: str) -> None:
+        """The loop's watchdog (companion/health.py): the law cannot be flown, hold here."""
+        self._health_wanted = why
+
+    def request_health_resume(self) -> None:
+        """The watchdog is satisfied again: a hold it caused may end."""
+        self._health_wanted = None
 
     def request(self, action: AutopilotAction | str) -> None:
         """``hold`` / ``land`` from the operator or a shutdown; ``resume`` after a hold."""
@@ -231,8 +242,27 @@ class FlightDirector:
             except asyncio.QueueEmpty:
                 action = None
             if action is not None:
+                self.health_hold = None  # the operator's word replaces the watchdog's
                 await self._operator_action(action)
+            await self._health_step(t)
             await self.pacer.pause()
+
+    async def _health_step(self, t: float) -> None:
+        """Hold while the watchdog asks; fly on once it is satisfied; land at mission end."""
+        wanted = self._health_wanted
+        if wanted is not None and self.phase is FlightPhase.FLYING:
+            self.health_hold = wanted
+            await self._hand_over(AutopilotAction.HOLD, f"loop unhealthy: {wanted}")
+        if self.health_hold is None or self.phase is not FlightPhase.HOLDING:
+            return
+        if t >= self.duration_s:
+            self.health_hold = None
+            if self.settings.land_at_end:
+                await self._hand_over(AutopilotAction.LAND, "mission complete")
+            return
+        if wanted is None and await self.ap.set_mode(Px4Mode.OFFBOARD):
+            self.health_hold = None
+            self._enter(FlightPhase.FLYING, "loop healthy again")
 
     async def _left_offboard(self) -> bool:
         """True if the autopilot stays out of OFFBOARD for a moment (not a heartbeat glitch)."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import logging
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -29,11 +30,14 @@ from companion.control.formation_containment import (
 )
 from companion.control.safety import SafetyFilter, SafetyInfo
 from companion.flight import FlightDirector, FlightPhase
+from companion.health import HealthVerdict, LoopHealth, health_columns
 from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
 from companion.mesh import HealthFlags, MeshNode, VehicleState
 from companion.mesh.degradation import DegradationAction, DegradationDecision, DegradationPolicy
 from companion.recorder import FlightRecorder, StepRecord
 from companion.settings import AutopilotAction
+
+log = logging.getLogger("companion.loop")
 
 
 @dataclass
@@ -55,6 +59,8 @@ class LoopStep:
     late_s: float = 0.0
     """How late the tick started against its realtime schedule, s (0 in lockstep); more than
     one period is a deadline miss."""
+    health: HealthVerdict | None = None
+    """The watchdog's verdict (None: not watched, e.g. lockstep)."""
 
 
 @dataclass
@@ -83,6 +89,10 @@ class LoopStats:
         return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
+BRAKE_TIME_S = 0.5
+"""Time constant of the unhealthy loop's velocity brake (and of the fallback's vertical cap)."""
+
+
 class ControlLoop:
     def __init__(
         self,
@@ -98,6 +108,7 @@ class ControlLoop:
         policy: DegradationPolicy | None = None,
         recorder: FlightRecorder | None = None,
         safety: SafetyFilter | None = None,
+        health: LoopHealth | None = None,
     ) -> None:
         self.index = index
         self.controller = controller
@@ -109,6 +120,7 @@ class ControlLoop:
         self.policy = policy
         self.recorder = recorder
         self.safety = safety
+        self.health = None if lockstep else health
         self.stats = LoopStats()
         self.last: LoopStep | None = None
         self._state = FleetState.zeros(n_vehicles)
@@ -161,13 +173,17 @@ class ControlLoop:
             self._gather(own)
 
         output, decision, safety = None, None, None
-        if phase is FlightPhase.FLYING and t is not None:
+        verdict = self._watch(own, late_s, started, phase)
+        healthy = verdict is None or verdict.healthy
+        if phase is FlightPhase.FLYING and t is not None and healthy:
             output, decision = self._fly(t, own)
         acceleration = np.zeros(3) if output is None else output.acceleration[0]
         yaw_rate = 0.0 if output is None else float(output.yaw_rate[0])
+        if not healthy:
+            acceleration = self._brake(own)
         acceleration, yaw_rate = self._last_line(acceleration, yaw_rate)
         if output is not None and self.safety is not None:
-            acceleration, safety = self._filter(t, acceleration)
+            acceleration, safety = self._filter(t, acceleration, own)
         self.ap.send_acceleration(acceleration, yaw_rate, own.time_boot_ms)
         latency = time.monotonic() - own.received_monotonic
 
@@ -183,7 +199,7 @@ class ControlLoop:
                     own.yaw,
                     own.yaw_rate,
                     tuple(command),
-                    self._flags(phase, decision),
+                    self._flags(phase, decision, healthy),
                 )
             )
         step = LoopStep(
@@ -199,6 +215,7 @@ class ControlLoop:
             latency,
             safety,
             late_s,
+            verdict,
         )
         self.last = step
         self.stats.ticks += 1
@@ -229,7 +246,43 @@ class ControlLoop:
         s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
         self._ages[i], self._fresh[i] = 0.0, True
 
-    def _filter(self, t: float, acceleration: np.ndarray) -> tuple[np.ndarray, SafetyInfo]:
+    def _watch(
+        self, own: OwnState, late_s: float, now: float, phase: FlightPhase
+    ) -> HealthVerdict | None:
+        """Feed the watchdog; while it says unhealthy, ask the director for PX4 Hold."""
+        if self.health is None:
+            return None
+        others = np.delete(np.where(self._landed, np.inf, self._ages), self.index)
+        compute = self.stats.compute_s[-1] if self.stats.compute_s else 0.0
+        verdict = self.health.observe(
+            now, late_s, compute, own.time_boot_ms / 1000.0, own.received_monotonic, others
+        )
+        if verdict.changed:
+            how = log.info if verdict.healthy else log.warning
+            how(
+                "loop %s (%s): own state %.0f ms old, freshest neighbour %.0f ms, gap %.0f ms, "
+                "%.0f %% ticks overran",
+                "healthy again" if verdict.healthy else "unhealthy",
+                verdict.fault.value if verdict.fault else "clear",
+                1e3 * verdict.own_age_s,
+                1e3 * verdict.neighbour_age_s,
+                1e3 * verdict.gap_s,
+                100 * verdict.overrun_fraction,
+            )
+        if verdict.healthy:
+            self.director.request_health_resume()
+        elif phase is FlightPhase.FLYING:
+            self.director.request_health_hold(verdict.fault.value if verdict.fault else "")
+        return verdict
+
+    def _brake(self, own: OwnState) -> np.ndarray:
+        """Unhealthy: no law, only damp the own velocity (never a push up beyond stopping a
+        descent) until PX4 Hold takes over; PX4 ignores it once out of OFFBOARD."""
+        return -np.asarray(own.velocity, dtype=float) / BRAKE_TIME_S
+
+    def _filter(
+        self, t: float, acceleration: np.ndarray, own: OwnState
+    ) -> tuple[np.ndarray, SafetyInfo]:
         """Every vehicle heard within the radius, the lost ones as growing balls (docs/safety.md).
 
         The own row's broadcast command is still last tick's (what the actuation model needs).
@@ -247,9 +300,13 @@ class ControlLoop:
         )
         if info.intervened[0]:
             self.stats.safety_interventions += 1
+        out = safe[0]
         if info.infeasible[0]:
             self.stats.safety_fallbacks += 1
-        return safe[0], info
+            # No command met every barrier: the fallback may push away, never climb away.
+            out = out.copy()
+            out[2] = min(out[2], max(0.0, -float(own.velocity[2]) / BRAKE_TIME_S))
+        return out, info
 
     def _fly(self, t: float, own: OwnState):
         decision = None
@@ -272,7 +329,9 @@ class ControlLoop:
             self.director.request(AutopilotAction.LAND)
         return output, decision
 
-    def _flags(self, phase: FlightPhase, decision: DegradationDecision | None) -> HealthFlags:
+    def _flags(
+        self, phase: FlightPhase, decision: DegradationDecision | None, healthy: bool = True
+    ) -> HealthFlags:
         t = self.ap.telemetry
         flags = HealthFlags(0)
         if t.armed:
@@ -283,9 +342,9 @@ class ControlLoop:
             flags |= HealthFlags.LANDED
         if t.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
             flags |= HealthFlags.FAILSAFE
-        if phase is FlightPhase.FLYING:
+        if phase is FlightPhase.FLYING and healthy:
             flags |= HealthFlags.MISSION_ACTIVE
-        if phase is FlightPhase.HOLDING:
+        if phase is FlightPhase.HOLDING or not healthy:
             flags |= HealthFlags.HOLDING
         if phase is FlightPhase.LANDING:
             flags |= HealthFlags.LANDING
@@ -302,7 +361,7 @@ class ControlLoop:
             (0, 0.0, 0)
             if info is None
             else (int(info.intervened[0]), float(info.correction[0]), int(info.infeasible[0]))
-        )
+        ) + health_columns(step.health)
         head = (step.mission_time, step.phase.value, own.position, own.velocity, own.yaw)
         tail = {
             "ages": step.ages,

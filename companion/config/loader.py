@@ -27,7 +27,17 @@ from companion.control import mission as m
 from companion.control.graph import InteractionGraph
 from companion.frames import GeodeticOrigin
 
-SUBSYSTEM_SECTIONS = ("sim", "wind", "airframe", "sitl", "mqtt", "safety", "link", "recorder")
+SUBSYSTEM_SECTIONS = (
+    "sim",
+    "wind",
+    "airframe",
+    "sitl",
+    "mqtt",
+    "safety",
+    "link",
+    "recorder",
+    "health",
+)
 """Top-level tables owned by one subsystem each, kept raw here and validated by that subsystem's
 own parser (``sitl_bridge.config``, the mesh, the MQTT bus, ...); ``fleet check`` runs them all."""
 
