@@ -30,6 +30,7 @@ import numpy as np
 from companion.config import FleetConfig
 from companion.control.formation_containment import FleetState
 from companion.mesh.delay import DelayStage
+from companion.mesh.intake import Intake
 from companion.mesh.packet import (
     PACKET_SIZE,
     DropReason,
@@ -263,6 +264,9 @@ class MeshNode:
         self._sent = self._send_errors = self._send_dropped = 0
         self._datagrams = self._accepted = self._events_dropped = self._recv_errors = 0
         self._dropped = dict.fromkeys(DropReason, 0)
+        self._intake = Intake.for_fleet(
+            [p.address for p in self._others], s.multicast is not None, s.rate_hz
+        )
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -393,13 +397,14 @@ class MeshNode:
             return
         for _ in range(_READ_BATCH):
             try:
-                data = sock.recv(PACKET_SIZE + 1)  # anything longer is cut to 101: still SIZE
+                data, addr = sock.recvfrom(PACKET_SIZE + 1)  # longer is cut to 101: still SIZE
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. an ICMP error queued on the socket; nothing to read
                 self._recv_errors += 1
                 return
-            self._on_datagram(data)
+            if self._intake.admit(addr, time.monotonic()):  # over budget: shed, hostile first
+                self._on_datagram(data)
 
     def _on_datagram(self, data: bytes) -> None:
         if self._closed:
@@ -702,6 +707,7 @@ class MeshNode:
             "datagrams": self._datagrams,
             "accepted": self._accepted,
             "dropped": {r.value: c for r, c in self._dropped.items() if c},
+            "shed": self._intake.counters(),
         }
 
     def latency_samples(self) -> np.ndarray:
