@@ -312,7 +312,8 @@ class Companion:
             "latency_p99_ms": 1e3 * p99 if math.isfinite(p99) else None,
             "deadline_misses": loop.stats.deadline_misses,
         }
-        out["health"] = health_telemetry(loop.health, self.director)
+        if loop.health is not None:  # the watchdog (companion/health.py), real time only
+            out["loop"] = {"health": health_telemetry(loop.health, self.director)}
         if self.mesh is not None:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}

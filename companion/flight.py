@@ -250,7 +250,8 @@ class FlightDirector:
     async def _health_step(self, t: float) -> None:
         """Hold while the watchdog asks; fly on once it is satisfied; land at mission end."""
         wanted = self._health_wanted
-        if wanted is not None and self.phase is FlightPhase.FLYING:
+        # On the ground the loop's brake keeps it there (Hold would let PX4 auto-disarm).
+        if wanted is not None and self.phase is FlightPhase.FLYING and not self.ap.telemetry.landed:
             self.health_hold = wanted
             await self._hand_over(AutopilotAction.HOLD, f"loop unhealthy: {wanted}")
         if self.health_hold is None or self.phase is not FlightPhase.HOLDING:

@@ -53,13 +53,14 @@ class HealthSettings:
     over a period) is a fault."""
     max_gap_s: float = 0.15
     """One gap between tick starts longer than this is a fault at once (15 periods at 100 Hz)."""
-    max_own_age_s: float = 0.15
+    max_own_age_s: float = 0.25
     """Own state older than this (from the autopilot's stamp) on ``stale_ticks`` ticks in a row,
-    or twice as old once, is a fault."""
+    or twice as old once, is a fault (a delay the law's ~0.35 s delay margin at lambda = 3 and
+    the safety filter's 0.05 s actuation model do not cover)."""
     max_neighbour_age_s: float = 0.3
     """Freshest heard vehicle older than this on ``stale_ticks`` ticks in a row is a fault
     (15 mesh periods at 50 Hz; one silent neighbour is the safety filter's job)."""
-    stale_ticks: int = 3
+    stale_ticks: int = 10
     """Consecutive stale ticks before a staleness fault."""
     resume_after_s: float = 3.0
     """Fault-free time before the law flies again, s."""

@@ -20,8 +20,8 @@ HEADROOM = 8.0
 """Budget as a multiple of what the fleet's vehicles send this node."""
 MIN_RATE_HZ = 500.0
 """Budget floor, datagrams/s (small fleets, tests that send bursts of bad packets)."""
-BURST_S = 0.05
-"""Bucket depth as seconds of budget."""
+BURST_S = 0.25
+"""Bucket depth as seconds of budget (a companion descheduled for 0.1 s reads a burst)."""
 MIN_BURST = 50.0
 """Bucket depth floor, datagrams."""
 

@@ -77,16 +77,16 @@ def test_a_new_fault_while_unhealthy_restarts_the_clean_period():
 def test_a_state_that_waited_in_a_queue_is_stale_though_it_was_just_read():
     c = Clocked()
     c.run(1.0)
-    verdicts = [c.tick(queued=0.05 * k) for k in range(1, 8)]  # a backlog building up
-    assert verdicts[1].healthy  # 0.1 s: within the limit
+    verdicts = [c.tick(queued=0.03 * k) for k in range(1, 25)]  # a backlog building up
+    assert all(v.healthy for v in verdicts[:8])  # up to 0.24 s: within the limit
     tripped = next(v for v in verdicts if not v.healthy)
-    assert tripped.fault is HealthFault.OWN_STALE and tripped.own_age_s > 0.15
+    assert tripped.fault is HealthFault.OWN_STALE and tripped.own_age_s > 0.25
 
 
 def test_a_jump_of_twice_the_age_limit_trips_on_one_tick():
     c = Clocked()
     c.run(1.0)
-    v = c.tick(queued=0.4)
+    v = c.tick(queued=0.6)
     assert not v.healthy and v.fault is HealthFault.OWN_STALE
 
 
@@ -95,10 +95,10 @@ def test_a_state_not_renewed_ages_on_this_clock():
     c.run(1.0)
     stamp, received = c.now - c.boot_offset - 0.001, c.now  # the last state, read on time
     out = []
-    for _ in range(30):  # 0.3 s without a new one
+    for _ in range(40):  # 0.4 s without a new one
         c.now += PERIOD
         out.append(c.health.observe(c.now, 0.0, 0.002, stamp, received, FRESH))
-    assert out[-1].own_age_s == pytest.approx(0.301, abs=0.002)
+    assert out[-1].own_age_s == pytest.approx(0.401, abs=0.002)
     assert not out[-1].healthy and out[-1].fault is HealthFault.OWN_STALE
 
 
@@ -123,9 +123,9 @@ def test_every_neighbour_stale_is_a_fault_one_is_not():
     c = Clocked()
     c.run(1.0)
     assert all(v.healthy for v in c.run(1.0, ages=np.array([0.02, 5.0])))
-    out = c.run(0.05, ages=np.array([0.4, 5.0]))
-    assert [v.healthy for v in out[:3]] == [True, True, False]
-    assert out[2].fault is HealthFault.NEIGHBOURS_STALE
+    out = c.run(0.2, ages=np.array([0.4, 5.0]))
+    assert [v.healthy for v in out[:10]] == [True] * 9 + [False]
+    assert out[9].fault is HealthFault.NEIGHBOURS_STALE
 
 
 def test_no_heard_neighbour_is_no_verdict_on_the_mesh():

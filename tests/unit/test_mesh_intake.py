@@ -12,7 +12,7 @@ def test_budget_scales_with_the_fleet_and_has_a_floor():
     assert Intake.for_fleet(PEERS, False, 50.0).rate_hz == 8.0 * 50.0 * 2
     assert Intake.for_fleet(PEERS[:1], False, 10.0).rate_hz == MIN_RATE_HZ
     big = Intake.for_fleet([("127.0.0.1", 21000 + k) for k in range(31)], False, 50.0)
-    assert big.rate_hz == 8.0 * 50.0 * 31 and big.burst == 0.05 * big.rate_hz
+    assert big.rate_hz == 8.0 * 50.0 * 31 and big.burst == 0.25 * big.rate_hz
 
 
 def test_within_budget_everything_is_verified():
