@@ -64,9 +64,11 @@ class HealthSettings:
     """Consecutive stale ticks before a staleness fault."""
     resume_after_s: float = 3.0
     """Fault-free time before the law flies again, s."""
-    clock_drift: float = 0.05
-    """How fast the estimated autopilot clock offset may rise, s/s (real clocks drift by ppm;
-    a simulator that slows down by more than this looks stale, which it is)."""
+    clock_drift: float = 0.5
+    """How fast the estimated autopilot clock offset may rise, s/s. Real clocks drift by ppm,
+    but a loaded SITL bridge runs at half speed (real-time factor 0.47 measured for the paper
+    fleet at load 20): that is tolerated, while a queue growing faster than this, or a state
+    not renewed for ``max_own_age_s``, is still caught. Lower it on real autopilots."""
 
 
 def parse_health_section(config: FleetConfig) -> HealthSettings:

@@ -102,10 +102,24 @@ def test_a_state_not_renewed_ages_on_this_clock():
     assert not out[-1].healthy and out[-1].fault is HealthFault.OWN_STALE
 
 
-def test_a_slightly_slow_autopilot_clock_is_not_staleness():
+def test_a_slow_simulator_clock_is_not_staleness():
     c = Clocked()
-    verdicts = c.run(20.0, rate=0.99)  # 1 % slow, within clock_drift = 5 %/s
+    verdicts = c.run(20.0, rate=0.6)  # a loaded SITL bridge, within clock_drift = 0.5 s/s
     assert all(v.healthy for v in verdicts)
+
+
+def test_a_queue_growing_faster_than_the_drift_allowance_trips():
+    c = Clocked()
+    c.run(1.0)
+    verdicts = [c.tick(queued=0.008 * k) for k in range(1, 200)]  # 0.8 s of wait per s
+    tripped = [v for v in verdicts if not v.healthy]
+    assert tripped and tripped[0].fault is HealthFault.OWN_STALE
+
+
+def test_a_tight_drift_allowance_calls_a_slow_clock_stale():
+    c = Clocked(HealthSettings(clock_drift=0.05))
+    verdicts = c.run(5.0, rate=0.8)
+    assert not verdicts[-1].healthy and verdicts[-1].fault is HealthFault.OWN_STALE
 
 
 def test_clock_offset_follows_the_fastest_message_and_rises_slowly():
