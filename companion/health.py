@@ -137,6 +137,23 @@ class HealthVerdict:
     """Share of the window's ticks that overran."""
 
 
+BRAKE_TIME_S = 0.5
+"""Time constant of the unhealthy loop's velocity brake and of the no-climb cap."""
+
+
+def brake(velocity: np.ndarray) -> np.ndarray:
+    """The unhealthy loop's command: damp the velocity (ENU), no law, no state but its own."""
+    return -np.asarray(velocity, dtype=float) / BRAKE_TIME_S
+
+
+def no_climb(acceleration: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """``acceleration`` with its upward part cut to what stops a descent: a degraded command
+    may push away or down, never climb away."""
+    out = np.array(acceleration, dtype=float)
+    out[2] = min(out[2], max(0.0, -float(velocity[2]) / BRAKE_TIME_S))
+    return out
+
+
 HEALTH_COLUMNS = ("health", "own_age_ms")
 """Recorder columns from the watchdog: ``ok`` or the fault, and the own state's age (ms)."""
 

@@ -30,7 +30,7 @@ from companion.control.formation_containment import (
 )
 from companion.control.safety import SafetyFilter, SafetyInfo
 from companion.flight import FlightDirector, FlightPhase
-from companion.health import HealthVerdict, LoopHealth, health_columns
+from companion.health import HealthVerdict, LoopHealth, brake, health_columns, no_climb
 from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
 from companion.mesh import HealthFlags, MeshNode, VehicleState
 from companion.mesh.degradation import DegradationAction, DegradationDecision, DegradationPolicy
@@ -89,10 +89,6 @@ class LoopStats:
         return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
-BRAKE_TIME_S = 0.5
-"""Time constant of the unhealthy loop's velocity brake (and of the fallback's vertical cap)."""
-
-
 class ControlLoop:
     def __init__(
         self,
@@ -132,6 +128,7 @@ class ControlLoop:
         self._limits = controller.section.limits
         self._last_desired: np.ndarray | None = None
         self._degradation_landing = False
+        self._hold_ceiling: float | None = None
 
     async def run(self) -> None:
         last_ms = -1
@@ -278,7 +275,7 @@ class ControlLoop:
     def _brake(self, own: OwnState) -> np.ndarray:
         """Unhealthy: no law, only damp the own velocity (never a push up beyond stopping a
         descent) until PX4 Hold takes over; PX4 ignores it once out of OFFBOARD."""
-        return -np.asarray(own.velocity, dtype=float) / BRAKE_TIME_S
+        return brake(own.velocity)
 
     def _filter(
         self, t: float, acceleration: np.ndarray, own: OwnState
@@ -304,8 +301,7 @@ class ControlLoop:
         if info.infeasible[0]:
             self.stats.safety_fallbacks += 1
             # No command met every barrier: the fallback may push away, never climb away.
-            out = out.copy()
-            out[2] = min(out[2], max(0.0, -float(own.velocity[2]) / BRAKE_TIME_S))
+            out = no_climb(out, own.velocity)
         return out, info
 
     def _fly(self, t: float, own: OwnState):
@@ -314,6 +310,7 @@ class ControlLoop:
             xi = (*own.position, own.yaw)
             decision = self.policy.update(t, self._fresh, desired=self._last_desired, own=xi)
         if decision is None or decision.action is DegradationAction.NOMINAL:
+            self._hold_ceiling = None
             state = self._state
             if decision is not None and decision.decoupled:
                 state = self.controller.at_containment_points(state, decision.decoupled)
@@ -323,6 +320,9 @@ class ControlLoop:
         target = np.array(
             decision.hold_target if decision.hold_target is not None else (*own.position, own.yaw)
         )
+        if self._hold_ceiling is None:  # a degraded hold never climbs above where it began
+            self._hold_ceiling = float(own.position[2])
+        target[2] = min(target[2], self._hold_ceiling)
         output = self.controller.hold_step(self._state, target[None, :], self.dt)
         if decision.action is DegradationAction.LAND and not self._degradation_landing:
             self._degradation_landing = True

@@ -14,7 +14,9 @@ from companion.health import (
     HealthFault,
     HealthSettings,
     LoopHealth,
+    brake,
     health_columns,
+    no_climb,
     parse_health_section,
 )
 
@@ -197,3 +199,15 @@ def test_health_section_defaults_overrides_and_one_line_errors():
         with pytest.raises(ConfigError) as err:
             parse_health_section(_config(bad))
         assert "\n" not in str(err.value) and "health." in str(err.value)
+
+
+def test_degraded_commands_never_climb_away():
+    up = np.array([0.5, -1.0, 4.0])
+    assert no_climb(up, np.array([0.0, 0.0, 0.0]))[2] == 0.0  # hovering: no push up
+    assert no_climb(up, np.array([0.0, 0.0, 0.4]))[2] == 0.0  # climbing: none either
+    assert no_climb(up, np.array([0.0, 0.0, -1.0]))[2] == pytest.approx(2.0)  # stop a descent
+    assert list(no_climb(up, np.zeros(3))[:2]) == [0.5, -1.0]  # sideways untouched
+    assert no_climb(np.array([0.0, 0.0, -3.0]), np.zeros(3))[2] == -3.0  # down is allowed
+    b = brake(np.array([1.0, 0.0, 0.6]))
+    assert list(b) == pytest.approx([-2.0, 0.0, -1.2])  # damps; a climb is braked downwards
+    assert no_climb(b, np.array([1.0, 0.0, 0.6]))[2] == b[2]
