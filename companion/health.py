@@ -48,9 +48,11 @@ class HealthSettings:
     """Watch the loop in real time (lockstep ticks are paced by the simulator: never watched)."""
     window_s: float = 1.0
     """Window over which overrunning ticks are counted, s."""
+    overrun_s: float = 0.05
+    """A tick that starts later than this, or computes for longer, overran (the safety filter
+    models 0.05 s of actuation delay; a tick a period or two late is within it)."""
     max_overrun_fraction: float = 0.3
-    """More than this fraction of the window's ticks late by over a period (or computing for
-    over a period) is a fault."""
+    """More than this fraction of the window's ticks overrunning is a fault."""
     max_gap_s: float = 0.15
     """One gap between tick starts longer than this is a fault at once (15 periods at 100 Hz)."""
     max_own_age_s: float = 0.25
@@ -78,6 +80,7 @@ def parse_health_section(config: FleetConfig) -> HealthSettings:
     settings = HealthSettings(
         enabled=r.boolean("enabled", d.enabled),
         window_s=r.number("window_s", d.window_s, positive=True, maximum=60.0),
+        overrun_s=r.number("overrun_s", d.overrun_s, positive=True, maximum=10.0),
         max_overrun_fraction=r.number(
             "max_overrun_fraction", d.max_overrun_fraction, positive=True, maximum=1.0
         ),
@@ -219,7 +222,7 @@ class LoopHealth:
         freshest = float(ages.min()) if ages.size else math.inf
         gap = 0.0 if self._previous is None else now - self._previous
         self._previous = now
-        fraction = self._overruns(now, late_s > self.period_s or compute_s > self.period_s)
+        fraction = self._overruns(now, late_s > s.overrun_s or compute_s > s.overrun_s)
         self._stale_own = self._stale_own + 1 if own_age > s.max_own_age_s else 0
         self._stale_mesh = self._stale_mesh + 1 if freshest > s.max_neighbour_age_s else 0
         if not ages.size:

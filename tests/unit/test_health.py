@@ -152,9 +152,11 @@ def test_no_heard_neighbour_is_no_verdict_on_the_mesh():
 
 def test_many_overrunning_ticks_trip_after_a_full_window_few_do_not():
     c = Clocked()
-    few = [c.tick(late=0.02 if k % 10 == 0 else 0.0) for k in range(300)]
+    few = [c.tick(late=0.06 if k % 10 == 0 else 0.0) for k in range(300)]
     assert all(v.healthy for v in few)
-    many = [c.tick(compute=0.015 if k % 2 == 0 else 0.002) for k in range(200)]
+    slightly = [c.tick(late=0.03) for _ in range(300)]  # every tick 3 periods late: within
+    assert all(v.healthy for v in slightly)
+    many = [c.tick(compute=0.06 if k % 2 == 0 else 0.002) for k in range(200)]
     tripped = [v for v in many if not v.healthy]
     assert tripped and tripped[0].fault is HealthFault.OVERRUN
     assert tripped[0].overrun_fraction > 0.3
@@ -162,7 +164,7 @@ def test_many_overrunning_ticks_trip_after_a_full_window_few_do_not():
 
 def test_a_slow_start_is_no_verdict_until_the_window_is_full():
     c = Clocked()
-    out = [c.tick(late=0.02) for _ in range(50)]
+    out = [c.tick(late=0.08) for _ in range(50)]
     assert all(v.healthy for v in out)
 
 
