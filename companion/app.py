@@ -40,6 +40,7 @@ from companion.flight import (
     TakeoverRefused,
 )
 from companion.frames import LocalFrame
+from companion.health import HEALTH_COLUMNS, LoopHealth, health_telemetry
 from companion.link.connection import MavlinkConnection
 from companion.link.handshake import schedules
 from companion.link.px4 import Px4Autopilot
@@ -167,6 +168,7 @@ class Companion:
                 policy=policy,
                 recorder=recorder,
                 safety=_safety_filter(config),
+                health=LoopHealth.for_fleet(config),
             )
             mqtt = parse_mqtt_section(config)
             bus = None
@@ -333,6 +335,8 @@ class Companion:
             "latency_p99_ms": 1e3 * p99 if math.isfinite(p99) else None,
             "deadline_misses": loop.stats.deadline_misses,
         }
+        if loop.health is not None:  # the watchdog (companion/health.py), real time only
+            out["loop"] = {"health": health_telemetry(loop.health, self.director)}
         if self.mesh is not None:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
@@ -376,7 +380,7 @@ class Companion:
             reply(True, None)
 
 
-SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback")
+SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback", *HEALTH_COLUMNS)
 """Recorder columns written from the safety filter's verdict each step."""
 
 

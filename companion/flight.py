@@ -122,6 +122,9 @@ class FlightDirector:
         self._start_request = asyncio.Event()
         self._pending: tuple[AutopilotAction | str, Reply] | None = None
         """The one operator request waiting for the flight loop (newest wins: no backlog)."""
+        self.health_hold: str | None = None
+        """Why the loop's watchdog has the vehicle in PX4 Hold (None: it has not)."""
+        self._health_wanted: str | None = None
         self.setup_done = asyncio.Event()
         """Streams and parameters are set: the control loop may start answering lockstep ticks
         (until then the bridge's clock waits, so setup lands on the same tick in every run)."""
@@ -208,6 +211,14 @@ class FlightDirector:
         if phase is FlightPhase.LANDING and action is not AutopilotAction.LAND:
             return f"{name} refused: the vehicle is landing"
         return None
+
+    def request_health_hold(self, why: str) -> None:
+        """The loop's watchdog (companion/health.py): the law cannot be flown, hold here."""
+        self._health_wanted = why
+
+    def request_health_resume(self) -> None:
+        """The watchdog is satisfied again: a hold it caused may end."""
+        self._health_wanted = None
 
     # -- the sequence ---------------------------------------------------------------------
 
@@ -452,8 +463,28 @@ class FlightDirector:
                 return self.phase
             if self._pending is not None:
                 (action, reply), self._pending = self._pending, None
+                self.health_hold = None  # the operator's word replaces the watchdog's
                 await self._operator_action(action, reply)
+            await self._health_step(t)
             await self.pacer.pause()
+
+    async def _health_step(self, t: float) -> None:
+        """Hold while the watchdog asks; fly on once it is satisfied; land at mission end."""
+        wanted = self._health_wanted
+        # On the ground the loop's brake keeps it there (Hold would let PX4 auto-disarm).
+        if wanted is not None and self.phase is FlightPhase.FLYING and not self.ap.telemetry.landed:
+            self.health_hold = wanted
+            await self._hand_over(AutopilotAction.HOLD, f"loop unhealthy: {wanted}")
+        if self.health_hold is None or self.phase is not FlightPhase.HOLDING:
+            return
+        if t >= self.duration_s:
+            self.health_hold = None
+            if self.settings.land_at_end:
+                await self._hand_over(AutopilotAction.LAND, "mission complete")
+            return
+        if wanted is None and await self.ap.set_mode(Px4Mode.OFFBOARD):
+            self.health_hold = None
+            self._enter(FlightPhase.FLYING, "loop healthy again")
 
     async def _left_offboard(self) -> bool:
         """True if the autopilot stays out of OFFBOARD for a moment (not a heartbeat glitch)."""

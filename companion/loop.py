@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import logging
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -28,13 +29,16 @@ from companion.control.formation_containment import (
     FormationContainmentController,
 )
 from companion.control.safety import SafetyFilter, SafetyInfo
-from companion.control.step import ControlStep, StepResult
+from companion.control.step import ControlStep, StepResult, last_line
 from companion.flight import FlightDirector, FlightPhase
+from companion.health import HealthVerdict, LoopHealth, brake, health_columns, no_climb
 from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
 from companion.mesh import HealthFlags, MeshNode, VehicleState
 from companion.mesh.degradation import DegradationAction, DegradationDecision, DegradationPolicy
 from companion.recorder import FlightRecorder, StepRecord
 from companion.settings import AutopilotAction
+
+log = logging.getLogger("companion.loop")
 
 
 @dataclass
@@ -56,6 +60,8 @@ class LoopStep:
     late_s: float = 0.0
     """How late the tick started against its realtime schedule, s (0 in lockstep); more than
     one period is a deadline miss."""
+    health: HealthVerdict | None = None
+    """The watchdog's verdict (None: not watched, e.g. lockstep)."""
 
 
 @dataclass
@@ -99,6 +105,7 @@ class ControlLoop:
         policy: DegradationPolicy | None = None,
         recorder: FlightRecorder | None = None,
         safety: SafetyFilter | None = None,
+        health: LoopHealth | None = None,
     ) -> None:
         self.index = index
         self.controller = controller
@@ -110,6 +117,7 @@ class ControlLoop:
         self.policy = policy
         self.recorder = recorder
         self.safety = safety
+        self.health = None if lockstep else health
         self.stats = LoopStats()
         self.last: LoopStep | None = None
         self._state = FleetState.zeros(n_vehicles)
@@ -118,8 +126,10 @@ class ControlLoop:
         self._landed = np.zeros(n_vehicles, dtype=bool)
         self._cooperative = np.zeros(n_vehicles, dtype=bool)
         self.pipeline = ControlStep(controller, safety, check=True)
+        self._limits = controller.section.limits
         self._last_desired: np.ndarray | None = None
         self._degradation_landing = False
+        self._hold_ceiling: float | None = None
 
     async def run(self) -> None:
         last_ms = -1
@@ -163,13 +173,24 @@ class ControlLoop:
 
         output, decision, safety = None, None, None
         acceleration, yaw_rate, command = np.zeros(3), 0.0, np.zeros(4)  # the keep-alive
-        if phase is FlightPhase.FLYING and t is not None:
+        verdict = self._watch(own, late_s, started, phase)
+        healthy = verdict is None or verdict.healthy
+        if phase is FlightPhase.FLYING and t is not None and healthy:
             decision = self._degradation(t, own)
             result = self._step(t, own, decision)
             output, safety = result.output, result.safety
             acceleration, yaw_rate = result.acceleration[0], float(result.yaw_rate[0])
-            command = result.command[0]  # what was sent: neighbours' feed-forward, safety model
+            if safety is not None and safety.infeasible[0]:
+                # No command met every barrier: the fallback may push away, never climb away.
+                acceleration = no_climb(acceleration, own.velocity)
+            command = result.command[0].copy()  # what was sent: feed-forward, safety model
+            command[:3] = acceleration
             self._count(result)
+        elif not healthy:
+            # no law, only damp the own velocity until PX4 Hold takes over
+            brake_acc, _, _ = last_line(brake(own.velocity)[None, :], np.zeros(1), self._limits)
+            acceleration = brake_acc[0]
+            command[:3] = acceleration
         self.ap.send_acceleration(acceleration, yaw_rate, own.time_boot_ms)
         latency = time.monotonic() - own.received_monotonic
 
@@ -189,7 +210,7 @@ class ControlLoop:
                     own.yaw,
                     own.yaw_rate,
                     tuple(command),
-                    self._flags(phase, decision),
+                    self._flags(phase, decision, healthy),
                 )
             )
         step = LoopStep(
@@ -205,6 +226,7 @@ class ControlLoop:
             latency,
             safety,
             late_s,
+            verdict,
         )
         self.last = step
         self.stats.ticks += 1
@@ -235,12 +257,57 @@ class ControlLoop:
         s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
         self._ages[i], self._fresh[i] = 0.0, True
 
+    def _watch(
+        self, own: OwnState, late_s: float, now: float, phase: FlightPhase
+    ) -> HealthVerdict | None:
+        """Feed the watchdog; while it says unhealthy, ask the director for PX4 Hold."""
+        if self.health is None:
+            return None
+        others = np.delete(np.where(self._landed, np.inf, self._ages), self.index)
+        compute = self.stats.compute_s[-1] if self.stats.compute_s else 0.0
+        verdict = self.health.observe(
+            now, late_s, compute, own.time_boot_ms / 1000.0, own.received_monotonic, others
+        )
+        if verdict.changed:
+            how = log.info if verdict.healthy else log.warning
+            how(
+                "loop %s (%s): own state %.0f ms old, freshest neighbour %.0f ms, gap %.0f ms, "
+                "%.0f %% ticks overran",
+                "healthy again" if verdict.healthy else "unhealthy",
+                verdict.fault.value if verdict.fault else "clear",
+                1e3 * verdict.own_age_s,
+                1e3 * verdict.neighbour_age_s,
+                1e3 * verdict.gap_s,
+                100 * verdict.overrun_fraction,
+            )
+        if verdict.healthy:
+            self.director.request_health_resume()
+        elif phase is FlightPhase.FLYING:
+            self.director.request_health_hold(verdict.fault.value if verdict.fault else "")
+        return verdict
+
+    def _brake(self, own: OwnState) -> np.ndarray:
+        """Unhealthy: no law, only damp the own velocity (never a push up beyond stopping a
+        descent) until PX4 Hold takes over; PX4 ignores it once out of OFFBOARD."""
+        return brake(own.velocity)
+
     def _degradation(self, t: float, own: OwnState) -> DegradationDecision | None:
         """The policy's verdict (followers on a mesh); a LAND verdict is requested once."""
         if self.policy is None:
             return None
         xi = (*own.position, own.yaw)
         decision = self.policy.update(t, self._fresh, desired=self._last_desired, own=xi)
+        if decision is not None and decision.action is not DegradationAction.NOMINAL:
+            ceiling = self._hold_ceiling
+            if ceiling is None:  # a degraded hold never climbs above where it began
+                ceiling = self._hold_ceiling = float(own.position[2])
+            target = decision.hold_target
+            target = (*own.position, own.yaw) if target is None else target
+            decision = dataclasses.replace(
+                decision, hold_target=(*target[:2], min(float(target[2]), ceiling), target[3])
+            )
+        else:
+            self._hold_ceiling = None
         if decision.action is DegradationAction.LAND and not self._degradation_landing:
             self._degradation_landing = True
             self.director.request(AutopilotAction.LAND)
@@ -269,7 +336,9 @@ class ControlLoop:
             self.stats.safety_interventions += int(result.safety.intervened[0])
             self.stats.safety_fallbacks += int(result.safety.infeasible[0])
 
-    def _flags(self, phase: FlightPhase, decision: DegradationDecision | None) -> HealthFlags:
+    def _flags(
+        self, phase: FlightPhase, decision: DegradationDecision | None, healthy: bool = True
+    ) -> HealthFlags:
         t = self.ap.telemetry
         flags = HealthFlags(0)
         if t.armed:
@@ -280,9 +349,9 @@ class ControlLoop:
             flags |= HealthFlags.LANDED
         if t.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
             flags |= HealthFlags.FAILSAFE
-        if phase is FlightPhase.FLYING:
+        if phase is FlightPhase.FLYING and healthy:
             flags |= HealthFlags.MISSION_ACTIVE
-        if phase is FlightPhase.HOLDING:
+        if phase is FlightPhase.HOLDING or not healthy:
             flags |= HealthFlags.HOLDING
         if phase is FlightPhase.LANDING:
             flags |= HealthFlags.LANDING
@@ -299,7 +368,7 @@ class ControlLoop:
             (0, 0.0, 0)
             if info is None
             else (int(info.intervened[0]), float(info.correction[0]), int(info.infeasible[0]))
-        )
+        ) + health_columns(step.health)
         head = (step.mission_time, step.phase.value, own.position, own.velocity, own.yaw)
         tail = {
             "ages": step.ages,

@@ -31,6 +31,7 @@ from companion.config import FleetConfig
 from companion.control.formation_containment import FleetState
 from companion.mesh.clockoffset import OffsetEstimator, outside_window
 from companion.mesh.delay import DelayStage
+from companion.mesh.intake import Intake
 from companion.mesh.packet import (
     PACKET_SIZE,
     STAGE_FLAGS,
@@ -285,6 +286,9 @@ class MeshNode:
         self._sent = self._send_errors = self._send_dropped = 0
         self._datagrams = self._accepted = self._events_dropped = self._recv_errors = 0
         self._dropped = dict.fromkeys(DropReason, 0)
+        self._intake = Intake.for_fleet(
+            [p.address for p in self._others], s.multicast is not None, s.rate_hz
+        )
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -415,13 +419,14 @@ class MeshNode:
             return
         for _ in range(_READ_BATCH):
             try:
-                data = sock.recv(PACKET_SIZE + 1)  # anything longer is cut to 101: still SIZE
+                data, addr = sock.recvfrom(PACKET_SIZE + 1)  # longer is cut to 101: still SIZE
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. an ICMP error queued on the socket; nothing to read
                 self._recv_errors += 1
                 return
-            self._on_datagram(data)
+            if self._intake.admit(addr, time.monotonic()):  # over budget: shed, hostile first
+                self._on_datagram(data)
 
     def _on_datagram(self, data: bytes) -> None:
         if self._closed:
@@ -798,6 +803,7 @@ class MeshNode:
             "dropped": {r.value: c for r, c in self._dropped.items() if c},
             "clock_offset_ms": {k: round(1e3 * v, 3) for k, v in self.clock_offsets().items()},
             "clock_warning": sorted(self.clock_warnings),
+            "shed": self._intake.counters(),
         }
 
     def latency_samples(self) -> np.ndarray:
