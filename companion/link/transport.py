@@ -21,6 +21,7 @@ import time
 from typing import Protocol
 
 from companion.link.latch import AutopilotLatch
+from companion.link.udp import DrainingEndpoint
 from companion.link.url import LinkError, LinkUrl
 
 QUEUE_CHUNKS = 4096
@@ -66,7 +67,7 @@ class UdpTransport(asyncio.DatagramProtocol):
         self.url = url
         self.latch = latch
         self._inbox = _Inbox()
-        self._transport: asyncio.DatagramTransport | None = None
+        self._transport: DrainingEndpoint | None = None
         self._fixed_peer: tuple[str, int] | None = (
             (url.host, url.port) if url.scheme == "udpout" else None
         )
@@ -92,14 +93,13 @@ class UdpTransport(asyncio.DatagramProtocol):
         return None if latched is None else latched.address
 
     async def open(self) -> UdpTransport:
-        loop = asyncio.get_running_loop()
+        """A socket drained on every wakeup (:mod:`companion.link.udp`): a starved companion
+        reads every state that has arrived, not one per event-loop pass, so the newest is used."""
         try:
             if self.url.scheme == "udpin":
-                await loop.create_datagram_endpoint(
-                    lambda: self, local_addr=(self.url.host, self.url.port)
-                )
+                await DrainingEndpoint.open(self, bind=(self.url.host, self.url.port))
             else:
-                await loop.create_datagram_endpoint(lambda: self, remote_addr=self._fixed_peer)
+                await DrainingEndpoint.open(self, connect=self._fixed_peer)
         except OSError as exc:
             raise LinkError(f"{self.url}: cannot open UDP socket ({exc.strerror or exc})") from None
         return self
@@ -120,10 +120,11 @@ class UdpTransport(asyncio.DatagramProtocol):
         peer = self.peer
         if self._transport is None or peer is None:
             return  # udpin before an autopilot was latched: nobody to talk to yet
-        if self.url.scheme == "udpin":
-            self._transport.sendto(data, peer)
-        else:
-            self._transport.sendto(data)
+        with contextlib.suppress(OSError):  # a full buffer or a queued ICMP error: lost, like UDP
+            if self.url.scheme == "udpin":
+                self._transport.sendto(data, peer)
+            else:
+                self._transport.sendto(data)
 
     async def recv(self) -> bytes:
         return await self._inbox.get()

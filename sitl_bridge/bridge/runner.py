@@ -19,12 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.config import FleetConfig, VehicleEntry
+from companion.link.udp import DrainingEndpoint
 from sitl_bridge.bridge.core import Bridge
 from sitl_bridge.bridge.endpoints import VehicleEndpoints
 from sitl_bridge.bridge.lockstep import LockstepGate, run_lockstep
 from sitl_bridge.bridge.realtime import RealtimeStats, run_realtime
 from sitl_bridge.bridge.truth import TruthWriter
-from sitl_bridge.bridge.udp import DrainingEndpoint
 from sitl_bridge.config import ClockMode, SimulationConfig
 
 log = logging.getLogger("sitl_bridge")

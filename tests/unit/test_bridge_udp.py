@@ -14,10 +14,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config.loader import parse_fleet_config
+from companion.link.udp import DrainingEndpoint
 from sitl_bridge.bridge.core import Bridge
 from sitl_bridge.bridge.endpoints import resolve_endpoints
 from sitl_bridge.bridge.realtime import RealtimeStats, run_realtime
-from sitl_bridge.bridge.udp import DrainingEndpoint
 from sitl_bridge.config import ClockMode, load_simulation_config
 
 NAN = float("nan")

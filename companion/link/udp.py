@@ -1,13 +1,16 @@
-"""The bridge's UDP sockets, read in bursts: every wakeup and every tick empties the socket.
+"""UDP sockets read in bursts: every wakeup empties the socket (both ends of a MAVLink link).
 
 asyncio's datagram transport reads *one* datagram per event-loop iteration. A realtime bridge
 that falls behind runs several ticks per iteration (catch-up), so it read about one setpoint
 per catch-up burst while its companions sent one per tick: the kernel's receive queue filled
 (≈ 240 datagrams, 2.4 s of setpoints at 100 Hz), the plant flew setpoints seconds old, and
-everything after the full queue (PARAM_SET, commands) was dropped by the kernel. A real PX4's
-MAVLink receiver reads whatever is pending each time it polls. Here each socket is registered
-with ``add_reader`` and drained up to :data:`READ_BUDGET` datagrams per wakeup, and the clock
-drivers drain every socket right before each tick, so a tick always acts on the newest input.
+everything after the full queue (PARAM_SET, commands) was dropped by the kernel. A starved
+companion had the same queue in front of its autopilot's states (≈ 48 datagrams seen at load
+19). A real PX4's MAVLink receiver reads whatever is pending each time it polls. Here each
+socket is registered with ``add_reader`` and drained up to :data:`READ_BUDGET` datagrams per
+wakeup; the bridge's clock drivers also drain every socket right before each tick, so a tick
+always acts on the newest input. The bridge (``sitl_bridge.bridge.runner``) and the companion
+(:mod:`companion.link.transport`) share this one implementation.
 """
 
 from __future__ import annotations
@@ -36,14 +39,24 @@ class DrainingEndpoint:
 
     @classmethod
     async def open(
-        cls, protocol: asyncio.DatagramProtocol, bind: tuple[str, int]
+        cls,
+        protocol: asyncio.DatagramProtocol,
+        bind: tuple[str, int] | None = None,
+        connect: tuple[str, int] | None = None,
     ) -> DrainingEndpoint:
-        """Bind ``bind`` and start reading; raises OSError (socket.gaierror too) on failure."""
-        family = socket.getaddrinfo(bind[0], bind[1], type=socket.SOCK_DGRAM)[0][0]
+        """Bind ``bind`` (or an ephemeral port) and, with ``connect``, receive from that peer
+        only (``udpout``); start reading. Raises OSError (socket.gaierror too) on failure."""
+        where = bind if bind is not None else connect
+        if where is None:
+            raise ValueError("a UDP endpoint needs an address to bind or connect")
+        family = socket.getaddrinfo(where[0], where[1], type=socket.SOCK_DGRAM)[0][0]
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             sock.setblocking(False)
-            sock.bind(bind)
+            if bind is not None:
+                sock.bind(bind)
+            if connect is not None:
+                sock.connect(connect)
         except BaseException:
             sock.close()
             raise
@@ -71,9 +84,14 @@ class DrainingEndpoint:
         self.read += n
         return n
 
-    def sendto(self, data: bytes, addr: tuple[str, int]) -> None:
-        """Send now or not at all (a full socket buffer raises BlockingIOError, an OSError)."""
-        if self._sock is not None:
+    def sendto(self, data: bytes, addr: tuple[str, int] | None = None) -> None:
+        """Send now or not at all (a full socket buffer raises BlockingIOError, an OSError);
+        ``addr`` None: to the connected peer."""
+        if self._sock is None:
+            return
+        if addr is None:
+            self._sock.send(data)
+        else:
             self._sock.sendto(data, addr)
 
     def get_extra_info(self, name: str, default=None):
