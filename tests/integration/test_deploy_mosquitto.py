@@ -184,10 +184,13 @@ async def test_fleet_command_reaches_a_companion_through_the_acl_but_not_as_a_ve
             await asyncio.sleep(0.05)
         assert bus.connected, bus.stats().last_error
         await asyncio.sleep(0.3)  # subscribed
-        as_op = ("--username", "operator", "--password-file", str(op_pw), "--wait-ack", "10")
-        code, out, err = await _fleet_command(str(path), "land", "--vehicle", "F1", *as_op)
+        as_op = ("--username", "operator", "--password-file", str(op_pw), "--wait-ack", "30")
+        cli = asyncio.create_task(_fleet_command(str(path), "land", "--vehicle", "F1", *as_op))
+        async with asyncio.timeout(30):
+            command = await anext(bus.commands())  # taking it sends the ok ack
+        code, out, err = await cli
+        assert command.kind == "land" and command.sent_unix is not None
         assert code == 0 and out.splitlines()[-1] == "F1: land: ok", (out, err)
-        assert bus.next_command_nowait().kind == "land"
         as_f1 = ("--username", "F1", "--password-file", str(tmp_path / "f1.pw"))
         code, out, err = await _fleet_command(
             str(path), "land", "--vehicle", "F1", *as_f1, "--wait-ack", "2"
