@@ -41,7 +41,7 @@ import pytest
 
 from companion.bus.signing import build_command
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run, teardown
-from sitl_bridge.fleet.sweep_toml import dumps
+from sitl_bridge.fleet.sweep.toml import dumps
 from tests.conftest import REPO, minimal_fleet
 from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
 
