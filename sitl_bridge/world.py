@@ -11,6 +11,7 @@ import numpy as np
 
 from companion.config import FleetConfig
 from sitl_bridge.config import PlantKind, SimulationConfig, WindModel
+from sitl_bridge.flight_control.params import PX4_PARAM_NAMES
 from sitl_bridge.vehicle.contract import Plant
 from sitl_bridge.vehicle.params import QuadrotorParams
 from sitl_bridge.wind.field import CalmAir, VonKarmanWind, WindField
@@ -40,9 +41,20 @@ def build_plant(
         from sitl_bridge.vehicle.plant import SixDofPlant
 
         model = SixDofPlant(n, airframe(sim), physics_hz=sim.sim.physics_hz)
+        _apply_flight_params(model, sim.sitl.params)
     initial = np.array([v.initial for v in config.vehicles])
     model.reset(initial[:, :3], initial[:, 3])
     return model
+
+
+def _apply_flight_params(model, params: dict[str, float]) -> None:
+    """``[sitl.params]`` that the PX4-like cascade models (MPC_TILTMAX_LND, MC_*...) on every
+    vehicle, so ``fleet sim`` flies the same autopilot parameters as the bridge, which applies
+    them through its PX4 parameter store at boot."""
+    for name, value in params.items():
+        if name.upper() in PX4_PARAM_NAMES:
+            for i in range(model.n):
+                model.set_flight_param(i, name, value)
 
 
 def build_wind(config: FleetConfig, sim: SimulationConfig, seed_offset: int = 0) -> WindField:

@@ -74,7 +74,8 @@ class Bridge:
         self.truth = truth
         self.ticks = 0
         time_base = TimeBase.lockstep() if clock is ClockMode.LOCKSTEP else TimeBase.wall()
-        log.info("clock: bridge time 0 is Unix %.6f s", time_base.unix_at_boot_us / 1e6)
+        self.unix_at_boot_s = time_base.unix_at_boot_us / 1e6
+        """Unix time of bridge time 0 (logged by the runner once its sockets are bound)."""
         allowed = signing.message_ids(sim.sitl.unsigned_allowed)
         self.vehicles: list[EmulatedPx4] = []
         for slot, entry in enumerate(self.served):

@@ -121,6 +121,7 @@ async def serve(spec: RunSpec, ready=None) -> dict:
     gate: LockstepGate | None = None
     try:
         transports = await _open_links(bridge, spec)
+        log.info("clock: bridge time 0 is Unix %.6f s", bridge.unix_at_boot_s)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         if spec.clock is ClockMode.LOCKSTEP:

@@ -192,9 +192,11 @@ def test_progress_bar_draws_only_on_a_terminal():
 
 
 def test_filter_off_flies_the_papers_method_unchanged(paper_runs):
-    """With [safety] filter = "off" the run is the pre-filter one: the same separations (values
-    recorded before the filter existed) and no filter trace in the record."""
-    expected = {True: 0.2620725868967306, False: 0.14267654319302003}
+    """With [safety] filter = "off" the run is the pre-filter one: the same separations and no
+    filter trace in the record. The values are the pre-filter run's, re-recorded once when the
+    emulated PX4 gained PX4's take-off ramp (tilt held to MPC_TILTMAX_LND, which paper.toml sets
+    to 45°): 0.2621 -> 0.2659 m with the expanded error, 0.1427 -> 0.1560 m without."""
+    expected = {True: 0.265892068738415, False: 0.15595403218636872}
     for avoid, (run, m) in paper_runs.items():
         assert m["min_separation_m"] == pytest.approx(expected[avoid], abs=1e-9)
         assert run.safety_filter.value == "off"
