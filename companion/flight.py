@@ -339,14 +339,13 @@ class FlightDirector:
         if rule is StartRule.FLEET:
             await self._fleet_start()
             return
-        if rule is StartRule.AUTOPILOT_CLOCK and self.pacer.lockstep:
+        if rule is StartRule.AUTOPILOT_CLOCK:
+            # Mission time follows the autopilot's own clock, in real time too: in SITL that is
+            # the simulator's clock, which may run slower than the wall clock on a loaded host
+            # (a wall-clock mapping then ran the mission ahead of the physics: tracking RMS
+            # 0.6 m at a bridge real-time factor of 0.88). States arrive drained, so their
+            # stamps are not late; fleets of independent autopilots use start = "fleet".
             self.clock.start_at_autopilot_s = self.settings.start_at_s
-        elif rule is StartRule.AUTOPILOT_CLOCK:
-            # Once, now, onto the wall clock: mission time extrapolated from every late
-            # processed stamp fell ~1 s behind under a mesh flood (issue 15).
-            s = self.ap.state
-            now = self.clock.autopilot_now_s(s.time_boot_ms, s.received_monotonic)
-            self.clock.start_at_unix = time.time() + self.settings.start_at_s - now
         elif rule is StartRule.IMMEDIATE and self.pacer.lockstep:
             self.clock.start_at_autopilot_s = self.pacer.now() + lead
         elif rule is StartRule.IMMEDIATE:
