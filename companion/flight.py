@@ -230,7 +230,9 @@ class FlightDirector:
         await self._wait_for_start()
         self._enter(FlightPhase.ARMING)
         await self._offboard_and_arm()
+        await self._request_home()
         await self._until(lambda: (self.mission_time() or -1.0) >= 0.0)
+        self.ap.freeze_local_frame()
         started = self.mission_time() or 0.0
         if started > 0.1:
             log.warning(
@@ -289,6 +291,17 @@ class FlightDirector:
                 await self.ap.command(mavlink.MAV_CMD_REQUEST_MESSAGE, missing, retries=1)
             await self.pacer.pause()
         self._check_home()
+
+    async def _request_home(self) -> None:
+        """PX4 sets its home again at arming; ask for it now rather than wait for its 0.5 Hz
+        stream, so heights start from the take-off point (a refusal is only logged)."""
+        if self.ap.local_frame is None or self.expected_home is None:
+            return
+        result = await self.ap.command(
+            mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION, retries=1
+        )
+        if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
+            log.warning("HOME_POSITION request refused (result %s)", result)
 
     def _check_home(self) -> None:
         """Refuse to fly when the autopilot's home is not where the fleet file puts the vehicle

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.control.actuation import drag_compensated
 from companion.control.formation_containment import (
     ControlOutput,
     FleetState,
@@ -127,6 +128,7 @@ class ControlLoop:
         self._cooperative = np.zeros(n_vehicles, dtype=bool)
         self.pipeline = ControlStep(controller, safety, check=True)
         self._limits = controller.section.limits
+        self._drag = controller.section.drag_per_s
         self._last_desired: np.ndarray | None = None
         self._degradation_landing = False
         self._hold_ceiling: float | None = None
@@ -186,6 +188,10 @@ class ControlLoop:
             command = result.command[0].copy()  # what was sent: feed-forward, safety model
             command[:3] = acceleration
             self._count(result)
+            if any(self._drag):  # PX4 is asked for the acceleration plus the airframe's drag
+                acceleration = drag_compensated(
+                    acceleration, own.velocity, self._drag, self._limits
+                )
         elif not healthy:
             # no law, only damp the own velocity until PX4 Hold takes over
             brake_acc, _, _ = last_line(brake(own.velocity)[None, :], np.zeros(1), self._limits)

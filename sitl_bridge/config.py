@@ -7,6 +7,8 @@ simulated world, while ``fleet check`` still validates every key of the file.
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -139,6 +141,9 @@ class SitlSection:
     """While waiting, the unanswered tick is re-sent this often (wall time)."""
     params: dict[str, float] = field(default_factory=dict)
     """``[sitl.params]``: boot values of PX4 parameters, for every vehicle."""
+    px4_params: dict[str, int | float] = field(default_factory=dict)
+    """``[sitl.px4_params]``: boot values only a real PX4 takes (``--autopilot px4``): its
+    estimator and simulated sensors, which the emulated PX4 does not model. Any PX4 name."""
     endpoints: dict[str, SitlEndpoints] = field(default_factory=dict)
     """``[sitl.endpoints.<id>]``: per-vehicle endpoint overrides."""
     boot_offsets_s: dict[str, float] = field(default_factory=dict)
@@ -280,6 +285,7 @@ def _sitl(r: TableReader, config: FleetConfig, sim: SimSection) -> SitlSection:
             "lockstep_resend_s", d.lockstep_resend_s, minimum=0.01, maximum=60.0
         ),
         params=_sitl_params(r.table("params")),
+        px4_params=_px4_params(r.table("px4_params")),
         endpoints=_sitl_endpoints(r.table("endpoints"), config),
         boot_offsets_s=_per_vehicle(r.table("boot_offsets_s"), config, 3600.0),
         home_alt_offsets_m=_per_vehicle(r.table("home_alt_offsets_m"), config, 1000.0),
@@ -357,6 +363,28 @@ def _sitl_params(r: TableReader) -> dict[str, float]:
     except ConfigError as exc:
         hint = "[sitl.params] keys are PX4 parameter names the bridge serves"
         raise ConfigError(f"{exc}; {hint}") from None
+    return out
+
+
+_PX4_PARAM_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
+
+
+def _px4_params(r: TableReader) -> dict[str, int | float]:
+    """PX4 parameter names (upper case, at most 16 characters) to integers or finite floats;
+    an integer stays an integer, as PX4's ``param set`` of an INT32 parameter needs."""
+    out: dict[str, int | float] = {}
+    for name in r.names():
+        if not _PX4_PARAM_NAME.fullmatch(name):
+            r.fail(name, "not a PX4 parameter name (upper case, digits, '_', at most 16)")
+        if name == "MAV_SYS_ID":
+            r.fail(name, "is the vehicle's index + 1 (its position in the file)")
+        value = r.raw(name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            r.fail(name, f"expected a number, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            r.fail(name, f"expected a finite number, got {value!r}")
+        out[name] = value
+    r.done()
     return out
 
 

@@ -154,8 +154,11 @@ def _controller(r: TableReader) -> ControllerSection:
         max_acc_xy_m_s2=_POS, max_acc_up_m_s2=_POS, max_acc_down_m_s2={**_POS, "maximum": 9.0},
         max_yaw_rate_rad_s=_POS, max_yaw_acc_rad_s2=_POS,
     )  # fmt: skip
+    drag = r.vector("drag_compensation", 3, list(d.drag_per_s), non_negative=True)
+    if max(drag) > 10.0:
+        r.fail("drag_compensation", f"at most 10 /s per axis, got {list(drag)}")
     r.done()
-    return ControllerSection(kind, rate, lam, avoid, ff, sgasmc, asmc, pid, limits)
+    return ControllerSection(kind, rate, lam, avoid, ff, sgasmc, asmc, pid, limits, drag)
 
 
 _POS = MappingProxyType({"positive": True})

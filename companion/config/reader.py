@@ -44,6 +44,10 @@ class TableReader:
     def has(self, name: str) -> bool:
         return name in self._table
 
+    def names(self) -> tuple[str, ...]:
+        """Every key of the table, for tables whose keys are data (names, ids)."""
+        return tuple(str(k) for k in self._table)
+
     def _get(self, name: str, default: Any) -> Any:
         self._read.add(name)
         if name in self._table:

@@ -108,3 +108,7 @@ class ControllerSection:
     """Gains of the PID baseline."""
     limits: CommandLimits = field(default_factory=CommandLimits)
     """Command limits (saturation freezes the adaptive gains)."""
+    drag_per_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Linear drag of the airframe the autopilot flies, 1/s per axis (x, y, z); the setpoint adds
+    drag × velocity back (:mod:`companion.control.actuation`). TOML key ``drag_compensation``.
+    0 = none: the paper's 60 g vehicle leaves its rotor drag to the disturbance term."""

@@ -84,6 +84,7 @@ class Px4Autopilot:
         self.clock = BootClock(ClockRules(restart_after_s=link.latch.timeout_s))
         """The autopilot's ``time_boot_ms`` rules (:mod:`companion.link.boot_clock`)."""
         self._learn_frame = local_frame is None
+        self._frame_frozen = False
         self.pacer = Pacer(lockstep=False)
         """Replaced by the companion's shared pacer (lockstep: waits count ticks)."""
         self.backoff = Backoff()
@@ -160,15 +161,27 @@ class Px4Autopilot:
 
     def _learn_local_frame(self) -> None:
         """Once both GPS_GLOBAL_ORIGIN and HOME_POSITION are in: the local frame in the fleet's
-        world, heights above this vehicle's home (frames.autopilot_local_frame)."""
+        world, heights above this vehicle's home (frames.autopilot_local_frame). Until
+        :meth:`freeze_local_frame` it follows every new home: PX4 sets home again at arming,
+        after its EKF's height has moved on the ground (0.65 m once on SIH, whose GNSS altitude
+        carries 0.5 m of noise), and heights must start from where the vehicle takes off."""
         t = self.telemetry
-        if not self._learn_frame or self.local_frame is not None or t.home is None:
+        if not self._learn_frame or self._frame_frozen or t.home is None:
             return
         o = t.gps_origin
         if o is None:
             return
         lla = (o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3)
-        self.local_frame = frames.autopilot_local_frame(self.fleet_origin, lla, (0, 0, t.home.z))
+        frame = frames.autopilot_local_frame(self.fleet_origin, lla, (0, 0, t.home.z))
+        if self.local_frame is not None and frame != self.local_frame:
+            moved = np.subtract(frame.origin_enu, self.local_frame.origin_enu)
+            log.info("local frame follows the autopilot's home: moved %s m", np.round(moved, 3))
+        self.local_frame = frame
+
+    def freeze_local_frame(self) -> None:
+        """Keep the local frame from now on (the take-off begins): a home PX4 moves in the air
+        (its take-off and altitude corrections) would otherwise jump every height mid-flight."""
+        self._frame_frozen = True
 
     def _clock_admits(self, msg) -> bool:
         """The ``time_boot_ms`` rules; a rejected message is counted and has no effect."""

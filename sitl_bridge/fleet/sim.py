@@ -24,6 +24,7 @@ from companion.config import (
     build_graph,
     build_mission,
 )
+from companion.control.actuation import drag_compensated
 from companion.control.formation_containment import FleetState, FormationContainmentController
 from companion.control.safety import FilterKind, SafetyFilter
 from companion.control.step import ControlStep, StepResult
@@ -131,7 +132,7 @@ def simulate(
                 progress(t, duration)
         if k == steps:
             break
-        plant.setpoint.acceleration = step.acceleration
+        plant.setpoint.acceleration = _setpoint(step.acceleration, plant.velocity, section)
         plant.setpoint.yaw_rate = out.yaw_rate
         plant.step(dt, air)
     wall = time.perf_counter() - wall_start
@@ -215,3 +216,16 @@ def _record(record: FlightRecord, t: float, plant: Plant, step: StepResult, air)
         record.safety_correction[j] = step.safety.correction
         record.safety_fallback[j] = step.safety.infeasible
     record.count += 1
+
+
+def _setpoint(acceleration: np.ndarray, velocity: np.ndarray, section) -> np.ndarray:
+    """What each autopilot is asked for: the step's acceleration plus the airframe's known drag
+    (:mod:`companion.control.actuation`), as a companion sends it; as-is without drag."""
+    if not any(section.drag_per_s):
+        return acceleration
+    return np.stack(
+        [
+            drag_compensated(a, v, section.drag_per_s, section.limits)
+            for a, v in zip(acceleration, velocity, strict=True)
+        ]
+    )

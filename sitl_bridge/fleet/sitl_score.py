@@ -49,7 +49,8 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     px4 = run.options.autopilot == "px4"
     flight_logs = _flight_logs(run)
     if px4:
-        offset = _px4_mission_zero(run, flight_logs)
+        _px4_mission_zero(run, flight_logs)
+        truth, offset = _px4_truth_on_mission_time(run, truth, flight_logs), 0.0
     else:
         offset = run.mission_offset_s
         if offset is None or not math.isfinite(offset):
@@ -174,6 +175,18 @@ def _px4_mission_zero(run: SitlRun, flight_logs) -> float:
     values = sorted(zeros.values())
     run.mission_zero_s = values[len(values) // 2]
     return run.mission_zero_s
+
+
+def _px4_truth_on_mission_time(run: SitlRun, truth: dict, flight_logs) -> dict:
+    """SIH's truth resampled onto mission time through the companions' clocks
+    (:mod:`sitl_bridge.px4sitl.timewarp`): PX4's clock, which SIH steps on, drifts from the
+    host's."""
+    from sitl_bridge.px4sitl.fleet import companion_clocks
+    from sitl_bridge.px4sitl.timewarp import mission_time, resample
+    from sitl_bridge.px4sitl.truth import GRID_S
+
+    clocks = companion_clocks(run.px4.recorder.epoch_unix, flight_logs)  # type: ignore[union-attr]
+    return resample(truth, mission_time(truth["t"], clocks), GRID_S)
 
 
 def exit_status(run: SitlRun, collided: bool) -> int:

@@ -2,9 +2,9 @@
 
 :class:`Px4Fleet` replaces ``sitl-bridge`` in the harness (``sitl_bridge/fleet/sitl.py``): it
 starts instance k for vehicle k with its home at the vehicle's start in the fleet's geodetic
-frame (``[fleet] origin`` + ``initial``, through :mod:`companion.frames`), ``[sitl.params]`` as
-PX4 boot parameters, and records SIH's ground truth (:mod:`.truth`). The companions then run
-against them unchanged. Real time only: SIH keeps its own clock.
+frame (``[fleet] origin`` + ``initial``, through :mod:`companion.frames`), ``[sitl.params]`` and
+``[sitl.px4_params]`` as PX4 boot parameters, and records SIH's ground truth (:mod:`.truth`).
+The companions then run against them unchanged. Real time only: SIH keeps its own clock.
 """
 
 from __future__ import annotations
@@ -52,7 +52,8 @@ class Px4Fleet:
             raise Px4Error(
                 f"PX4 ports already in use ({', '.join(busy[:4])}): another PX4 or fleet runs"
             )
-        params = load_simulation_config(self.config).sitl.params
+        sitl = load_simulation_config(self.config).sitl
+        params = {**sitl.params, **sitl.px4_params}
         (self.out / "px4").mkdir(parents=True, exist_ok=True)
         self.recorder = TruthRecorder(self.config, self.truth_path)
         instances = instances_of(self.config)
@@ -165,4 +166,28 @@ def mission_zero(recorder_epoch_unix: float, flight_logs: dict[str, Path]) -> di
             )
             if zeros:
                 out[vid] = zeros[len(zeros) // 2] - recorder_epoch_unix
+    return out
+
+
+def companion_clocks(recorder_epoch_unix: float, flight_logs: dict[str, Path]) -> list:
+    """Per companion, its mission rows' (recorder seconds, clock offset) for
+    :func:`sitl_bridge.px4sitl.timewarp.mission_time`; unreadable logs are left out."""
+    import numpy as np
+
+    from companion.recorder import read_flight_log
+    from sitl_bridge.px4sitl.timewarp import clock_offsets
+
+    out = []
+    for path in flight_logs.values():
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            header, rows = read_flight_log(path)
+            col_t, col_w = header.index("t"), header.index("wall_time")
+            pairs = [
+                (float(r[col_w]) - recorder_epoch_unix, float(r[col_t]))
+                for r in rows
+                if len(r) == len(header) and r[col_t] not in ("nan", "")
+            ]
+            if pairs:
+                wall, t = np.array(pairs).T
+                out.append(clock_offsets(wall, t))
     return out
