@@ -148,7 +148,8 @@ class SitlSection:
     """``[sitl.endpoints.<id>]``: per-vehicle endpoint overrides."""
     boot_offsets_s: dict[str, float] = field(default_factory=dict)
     """``[sitl.boot_offsets_s]``: vehicle id -> how much further its autopilot's boot clock
-    reads than the bridge's (seconds, whole ms; real PX4 instances boot seconds apart)."""
+    reads than the bridge's (seconds, whole ms; real PX4 instances boot seconds apart). With
+    ``--autopilot px4`` the real PX4s start that far apart (the largest offset first)."""
     home_alt_offsets_m: dict[str, float] = field(default_factory=dict)
     """``[sitl.home_alt_offsets_m]``: vehicle id -> its home (and EKF origin) this much above
     ``[fleet.origin]`` altitude (PX4 SIH's 489.4 m against a file's 488 m is 1.4)."""

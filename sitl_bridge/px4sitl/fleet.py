@@ -57,7 +57,10 @@ class Px4Fleet:
         (self.out / "px4").mkdir(parents=True, exist_ok=True)
         self.recorder = TruthRecorder(self.config, self.truth_path)
         instances = instances_of(self.config)
-        for v in self.config.vehicles:
+        delays = start_delays(sitl.boot_offsets_s, self.config.ids)
+        started = time.monotonic()
+        for v in sorted(self.config.vehicles, key=lambda v: delays[v.id]):
+            time.sleep(max(0.0, started + delays[v.id] - time.monotonic()))
             inst = Px4Instance(
                 v.id,
                 v.index,
@@ -125,6 +128,14 @@ class Px4Fleet:
                 for i in self.instances
             },
         }
+
+
+def start_delays(boot_offsets_s: dict[str, float], ids) -> dict[str, float]:
+    """Wall seconds after the first PX4 each vehicle's PX4 starts, so that its boot clock reads
+    ``[sitl.boot_offsets_s]`` further than the fleet's latest-started one, as the emulator's
+    do: the largest offset boots first. Without the table every PX4 starts at once."""
+    latest = max((boot_offsets_s.get(v, 0.0) for v in ids), default=0.0)
+    return {v: latest - boot_offsets_s.get(v, 0.0) for v in ids}
 
 
 def busy_ports(config: FleetConfig, companions: bool = False) -> list[str]:

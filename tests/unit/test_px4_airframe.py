@@ -138,3 +138,12 @@ def test_heights_follow_the_home_px4_sets_at_arming_until_the_take_off():
     ap.freeze_local_frame()
     ap.ingest(_home(mav, -0.9), src, at=3.0)  # PX4's in-air home correction: heights keep
     assert ap.local_frame.origin_enu[2] == pytest.approx(-0.65)
+
+
+def test_real_px4s_start_as_far_apart_as_their_boot_offsets():
+    from sitl_bridge.px4sitl.fleet import start_delays
+
+    delays = start_delays({"L2": 4.0, "L3": 1.5}, ("L1", "L2", "L3"))
+    assert delays == {"L1": 4.0, "L2": 0.0, "L3": 2.5}  # L2's clock reads furthest: it boots first
+    assert start_delays({}, ("L1", "L2")) == {"L1": 0.0, "L2": 0.0}
+    assert start_delays({"L1": -2.0}, ("L1", "L2")) == {"L1": 2.0, "L2": 0.0}
