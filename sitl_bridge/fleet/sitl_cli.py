@@ -185,9 +185,14 @@ def run(args) -> int:
     # imported here, not above: scipy and matplotlib take seconds, and a bad argument or an
     # interrupted run must not wait for them
     from sitl_bridge.fleet.metrics import HEADLINE
+    from sitl_bridge.fleet.sitl import EXIT_SAFETY
     from sitl_bridge.fleet.sitl_score import score_run
 
-    metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
+    try:
+        metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
+    except ValueError as exc:  # the truth holds no complete sample of the mission
+        print(f"fleet sitl: cannot score {options.out}: {exc}", file=sys.stderr)
+        return EXIT_SAFETY
     keys = (*HEADLINE, "height_band_excess_m", "real_time_factor", "failures")
     if options.netns is not None:
         imp = metrics.get("impairment", {})

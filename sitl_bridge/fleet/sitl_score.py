@@ -63,6 +63,11 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     # landing included, since that is where a real fleet can still touch.
     flight = record.select(record.t >= -1.0)
     record = record.select((record.t >= 0.0) & (record.t <= config.mission.duration_s))
+    if record.count < 2:
+        raise ValueError(
+            "the ground truth holds no sample of the mission with every vehicle in it "
+            f"(logs in {out / 'logs'})"
+        )
     metrics = score(record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
     min_sep, pair, t_min, events, _ = separation(
         flight, config.fleet.safety_distance_m, sim.sim.airborne_altitude_m
