@@ -38,15 +38,15 @@ def _clean(out: Path, config: Path) -> None:
         assert entry["exit_code"] is not None  # reaped, not left running
 
 
-TRACKING_BOUND_M = 1.0
-"""What this branch holds against SIH's ground truth on the loaded host (measured 0.64 and
-0.78 m; 0.51 m with heights above home, helper fleettime's companion). The paper's gains: 1.68 m.
-Issue 14 asks for 0.15 m; PX4 SIH's EKF alone sits 0.1-0.2 m and 0.1-0.2 m/s off the truth
-in flight (docs/sitl-bridge.md), and its altitude datum until heights are taken above home."""
+TRACKING_BOUND_M = 0.45
+"""Against SIH's ground truth, with the SIH file's estimator settings, drag compensation and
+heights above the home set at arming: measured 0.27-0.31 m on the loaded 2-core host (the
+companion's own error 0.15-0.17 m, PX4's EKF 0.06-0.2 m per axis off the truth). Issue 14 asks
+0.15 m, not met (README, docs/sitl-bridge.md)."""
 
-HEIGHT_BOUND_M = 1.5
-"""How far outside the mission's height band (3-4.5 m) the vehicle may fly: measured 0.53-1.03 m
-on this branch (its heights come from GPS_GLOBAL_ORIGIN's noisy altitude); issue 14 asks 0.5 m."""
+HEIGHT_BOUND_M = 0.5
+"""How far outside the mission's height band (3-4.5 m) the vehicle may fly: issue 14's 0.5 m
+(measured 0.17 m once PX4's EKF stopped using SIH's range finder and GNSS altitude)."""
 
 
 @pytest.mark.timeout(900)
