@@ -20,6 +20,7 @@ from companion import frames
 from companion.clock import Pacer
 from companion.link.boot_clock import BootClock, ClockRules, Verdict
 from companion.link.connection import MavlinkConnection
+from companion.link.estimator_reset import ResetDetector
 from companion.link.handshake import PARAM_BACKOFF, Backoff, decode_param, param_exchange
 from companion.link.telemetry import OwnState, Px4Mode, Telemetry, yaw_rate_from_attitude
 from companion.link.url import LinkError
@@ -85,6 +86,8 @@ class Px4Autopilot:
         """The autopilot's ``time_boot_ms`` rules (:mod:`companion.link.boot_clock`)."""
         self._learn_frame = local_frame is None
         self._frame_frozen = False
+        self.resets = ResetDetector()
+        """Estimator resets seen in LOCAL_POSITION_NED (absorbed once the frame is kept)."""
         self.pacer = Pacer(lockstep=False)
         """Replaced by the companion's shared pacer (lockstep: waits count ticks)."""
         self.backoff = Backoff()
@@ -178,6 +181,20 @@ class Px4Autopilot:
             log.info("local frame follows the autopilot's home: moved %s m", np.round(moved, 3))
         self.local_frame = frame
 
+    def _absorb_estimator_reset(self, t_s: float, values) -> None:
+        """Once the frame is kept (in flight), a reset of PX4's estimate moves the frame with it,
+        so positions stay continuous (:mod:`companion.link.estimator_reset`)."""
+        step = self.resets.update(t_s, np.array(values[:3]), np.array(values[3:]))
+        if step is None or not self._frame_frozen or self.local_frame is None:
+            return
+        moved = np.asarray(self.local_frame.origin_enu) - frames.ned_to_enu(step)
+        self.local_frame = frames.LocalFrame(tuple(float(v) for v in moved))
+        log.warning(
+            "autopilot estimate reset by %s m (NED): local frame moved with it (reset %d)",
+            np.round(step, 3),
+            self.resets.resets,
+        )
+
     def freeze_local_frame(self) -> None:
         """Keep the local frame from now on (the take-off begins): a home PX4 moves in the air
         (its take-off and altitude corrections) would otherwise jump every height mid-flight."""
@@ -205,6 +222,7 @@ class Px4Autopilot:
             return  # keep the last good state; staleness shows up in its age
         if self.local_frame is None:
             return  # where the local frame sits in the fleet's world is not known yet
+        self._absorb_estimator_reset(lp.time_boot_ms / 1000.0, values)
         att = self.telemetry.attitude
         yaw = frames.yaw_ned_to_enu(att.yaw) if att is not None else 0.0
         yaw_rate = yaw_rate_from_attitude(att) if att is not None else 0.0

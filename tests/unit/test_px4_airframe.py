@@ -147,3 +147,36 @@ def test_real_px4s_start_as_far_apart_as_their_boot_offsets():
     assert delays == {"L1": 4.0, "L2": 0.0, "L3": 2.5}  # L2's clock reads furthest: it boots first
     assert start_delays({}, ("L1", "L2")) == {"L1": 0.0, "L2": 0.0}
     assert start_delays({"L1": -2.0}, ("L1", "L2")) == {"L1": 2.0, "L2": 0.0}
+
+
+def _lpn(mav, t_ms, z, vz=0.0):
+    return mav.local_position_ned_encode(t_ms, 0.0, 0.0, z, 0.0, 0.0, vz).pack(mav)
+
+
+def test_an_estimator_reset_in_flight_moves_the_frame_not_the_vehicle():
+    from companion.link.connection import MavlinkConnection
+    from companion.link.px4 import Px4Autopilot
+    from companion.link.url import LinkUrl
+
+    link = MavlinkConnection(LinkUrl("udpin", "127.0.0.1", 9), 3)
+    ap = Px4Autopilot(link, 3, fleet_origin=frames.GeodeticOrigin(47.397742, 8.545594, 488.0))
+    mav, src = mavlink.MAVLink(None, srcSystem=3, srcComponent=1), ("127.0.0.1", 14580)
+    hb = mav.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY
+    ).pack(mav)
+    ap.ingest(hb + _origin(mav) + _home(mav, 0.0), src, at=1.0)
+    ap.ingest(_lpn(mav, 1000, -0.02), src, at=1.0)
+    ap.ingest(_lpn(mav, 1020, 0.5), src, at=1.02)  # frame not kept yet: not absorbed
+    assert ap.state.position[2] == pytest.approx(-0.5)
+    ap.freeze_local_frame()
+    t, z = 2000, -3.0
+    ap.ingest(_lpn(mav, t, z, vz=-0.5), src, at=2.0)  # climbing at 0.5 m/s
+    for _ in range(5):  # real motion, explained by the velocity: kept
+        t, z = t + 20, z - 0.01
+        ap.ingest(_lpn(mav, t, z, vz=-0.5), src, at=t / 1000)
+    height = ap.state.position[2]
+    ap.ingest(_lpn(mav, t + 20, z - 0.01 + 1.35, vz=-0.5), src, at=(t + 20) / 1000)  # reset
+    assert ap.state.position[2] == pytest.approx(height + 0.01, abs=1e-6)
+    assert ap.resets.resets == 2  # the ground step was seen but not absorbed
+    ap.ingest(_lpn(mav, t + 40, z - 0.02 + 1.35, vz=-0.5), src, at=(t + 40) / 1000)
+    assert ap.state.position[2] == pytest.approx(height + 0.02, abs=1e-6)
