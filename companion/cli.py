@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     from companion.app import EXIT_LINK, EXIT_USAGE, CompanionOptions, build_companion
     from companion.link.url import LinkError
-    from companion.mesh.node import MeshSocketError
+    from companion.mesh.transport import MeshSocketError
 
     options = CompanionOptions(args.config, args.vehicle, args.mavlink, args.log, args.lockstep)
     try:

@@ -60,7 +60,7 @@ class _Clock:
 
 
 def _table(node: MeshNode) -> tuple:
-    return tuple((p.last, p.previous, p.status) for p in node._others)
+    return tuple((p.last, p.previous, p.status) for p in node._table.others)
 
 
 def _check_counters(node: MeshNode) -> None:
@@ -89,7 +89,7 @@ def deliver(node: MeshNode, clock: _Clock, data: bytes) -> None:
     now, s = clock.now, node.settings
     accepted = any(
         p.last is not before_last
-        for p, (before_last, _, _) in zip(node._others, before, strict=True)
+        for p, (before_last, _, _) in zip(node._table.others, before, strict=True)
     )
     if accepted and now is not None:
         t = verdict.mission_time

@@ -78,7 +78,7 @@ def test_a_neighbour_whose_clock_runs_ahead_is_reported_and_warned_once(caplog):
                 await asyncio.sleep(0.01)
             return node.stats(), node.receive_counters()
 
-    with caplog.at_level(logging.WARNING, logger="companion.mesh.node"):
+    with caplog.at_level(logging.WARNING, logger="companion.mesh.verify"):
         stats, counters = asyncio.run(main())
     peer = next(p for p in stats.peers if p.vehicle == "L2")
     assert -1.25 < peer.clock_offset_s < -1.15 and peer.clock_outside_window

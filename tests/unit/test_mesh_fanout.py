@@ -21,13 +21,13 @@ class RecordingSocket:
 
 def fan_outs(node: MeshNode, sends: int) -> list[list[tuple[str, int]]]:
     sock = RecordingSocket()
-    node._sock = sock  # no event loop needed: send() only calls sendto
+    node._transport.sock = sock  # no event loop needed: send() only calls sendto
     out = []
     for k in range(sends):
         before = len(sock.sent)
         assert node.send(VehicleState(0.02 * k, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.0, 0.0))
         out.append(sock.sent[before:])
-    node._sock = None
+    node._transport.sock = None
     return out
 
 
