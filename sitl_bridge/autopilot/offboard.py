@@ -16,16 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import frames
-
-FRAME_LOCAL_NED = 1
-FRAME_BODY_NED = 8
-
-IGNORE_POSITION = 0x007
-IGNORE_VELOCITY = 0x038
-IGNORE_ACCELERATION = 0x1C0
-FORCE = 0x200
-IGNORE_YAW = 0x400
-IGNORE_YAW_RATE = 0x800
+from companion.link.constants import (  # noqa: F401 (re-exported: the autopilot's names)
+    FORCE,
+    FRAME_BODY_NED,
+    FRAME_LOCAL_NED,
+    IGNORE_ACCELERATION,
+    IGNORE_POSITION,
+    IGNORE_VELOCITY,
+    IGNORE_YAW,
+    IGNORE_YAW_RATE,
+)
 
 MAX_POSITION_M = 1.0e4
 """Farther than this from the local origin is not a setpoint but a bug (refused, counted)."""
