@@ -23,15 +23,15 @@ from sitl_bridge.autopilot.receiver import Command
 
 if TYPE_CHECKING:
     from sitl_bridge.autopilot.link import Link
-    from sitl_bridge.autopilot.vehicle import EmulatedPx4
+    from sitl_bridge.autopilot.view import AutopilotView
 
 
-def _invalid(v: EmulatedPx4, why: str) -> Outcome:
+def _invalid(v: AutopilotView, why: str) -> Outcome:
     v.counters.inc("command_invalid")
     return Outcome(mavlink.MAV_RESULT_DENIED, why)
 
 
-def _request_message(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _request_message(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     p1 = cmd.params[0]
     name = telemetry.BY_ID.get(int(p1)) if math.isfinite(p1) else None
     if name is None:
@@ -40,7 +40,7 @@ def _request_message(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 
-def _set_message_interval(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _set_message_interval(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     msg_id, interval = cmd.params[0], cmd.params[1]
     if not (math.isfinite(msg_id) and math.isfinite(interval)) or interval < -1:
         return _invalid(v, "SET_MESSAGE_INTERVAL: bad parameters")
@@ -51,7 +51,7 @@ def _set_message_interval(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 
-def _get_message_interval(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _get_message_interval(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     p1 = cmd.params[0]
     if not math.isfinite(p1):
         return _invalid(v, "GET_MESSAGE_INTERVAL: bad message id")
@@ -61,17 +61,17 @@ def _get_message_interval(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 
-def _capabilities(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _capabilities(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     link.send(telemetry.autopilot_version(v, v.last_snapshot, v.slot))
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 
-def _get_home(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _get_home(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     link.send(telemetry.home_position(v, v.last_snapshot, v.slot))
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 
-def _set_home(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _set_home(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     p = cmd.params
     if p[0] == 1.0:
         v.home_enu = np.array(v.plant.position[v.slot])
@@ -85,7 +85,7 @@ def _set_home(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 
-def _arm_disarm(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _arm_disarm(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     p1, p2 = cmd.params[0], cmd.params[1]
     force = p2 == FORCE_MAGIC
     landed = bool(v.plant.landed[v.slot])
@@ -96,7 +96,7 @@ def _arm_disarm(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return _invalid(v, "ARM_DISARM: param1 must be 0 or 1")
 
 
-def _set_mode(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _set_mode(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     p1, p2, p3 = cmd.params[0], cmd.params[1], cmd.params[2]
     if not (math.isfinite(p1) and math.isfinite(p2)):
         return _invalid(v, "DO_SET_MODE: bad parameters")
@@ -111,7 +111,7 @@ def _set_mode(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return v.commander.request_mode(mode, v.offboard_valid())
 
 
-def _takeoff(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _takeoff(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     alt_amsl = cmd.params[6]
     if math.isfinite(alt_amsl):
         rel = alt_amsl - (v.geodetic.alt_m + v.home_enu[2])
@@ -126,17 +126,17 @@ _LAND_REFUSED = Outcome(
 )
 
 
-def _land(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _land(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     if v.refuse_land():
         return _LAND_REFUSED
     return v.commander.request_mode(NavState.LAND, v.offboard_valid())
 
 
-def _return(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _return(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     return v.commander.request_mode(NavState.RTL, v.offboard_valid())
 
 
-def _reposition(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
+def _reposition(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     lat, lon, alt = cmd.params[4], cmd.params[5], cmd.params[6]
     if not (math.isfinite(lat) and math.isfinite(lon)) or abs(lat) > 90 or abs(lon) > 180:
         return _invalid(v, "DO_REPOSITION: bad position")
@@ -152,7 +152,7 @@ def _reposition(v: EmulatedPx4, cmd: Command, link: Link) -> Outcome:
     return v.commander.request_mode(NavState.HOLD, v.offboard_valid())
 
 
-COMMANDS: dict[int, Callable[[EmulatedPx4, Command, Link], Outcome]] = {
+COMMANDS: dict[int, Callable[[AutopilotView, Command, Link], Outcome]] = {
     mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,

@@ -7,20 +7,22 @@ else gets UNSUPPORTED. Mission, parameter and FTP traffic get PX4's answers. The
 flies but this emulator does not (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_GLOBAL_INT,
 MANUAL_CONTROL) are counted (``setpoint_unsupported.KIND``) and refused with one STATUSTEXT per
 kind, never silently. Handlers run one at a time, in arrival order, inside the bridge's step.
+
+The receiver only decodes: :func:`route` turns a message into a typed intent (the way PX4's
+modules exchange uORB topics), and the vehicle acts on it. It never calls back into the vehicle.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.autopilot import ftp
 
 if TYPE_CHECKING:
-    from sitl_bridge.autopilot.link import Address, Link
-    from sitl_bridge.autopilot.vehicle import EmulatedPx4
+    from sitl_bridge.autopilot.link import Link
 
 _GLOBAL_INT_FRAMES = frozenset({0, 5, 6, 10, 11})  # COMMAND_INT frames whose x/y are lat/lon e7
 _ANY_TARGET_COMMANDS = frozenset(
@@ -57,14 +59,14 @@ def command_from(msg) -> Command:
     return Command(msg.command, tuple(float(p) for p in params), hdr.srcSystem, hdr.srcComponent)
 
 
-def addressed_to_us(v: EmulatedPx4, target_system: int, target_component: int) -> bool:
-    return target_system == v.sysid and target_component in (0, 1)
+def addressed_to_us(sysid: int, target_system: int, target_component: int) -> bool:
+    return target_system == sysid and target_component in (0, 1)
 
 
-def command_for_us(v: EmulatedPx4, msg) -> bool:
+def command_for_us(sysid: int, msg) -> bool:
     if msg.command in _ANY_TARGET_COMMANDS:
-        return msg.target_system in (0, v.sysid)
-    return addressed_to_us(v, msg.target_system, msg.target_component)
+        return msg.target_system in (0, sysid)
+    return addressed_to_us(sysid, msg.target_system, msg.target_component)
 
 
 def ack(link: Link, cmd: Command, result: int) -> None:
@@ -75,78 +77,92 @@ def ack(link: Link, cmd: Command, result: int) -> None:
     )
 
 
-def dispatch(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    """Route one decoded message of vehicle ``v``."""
-    kind = msg.get_type()
-    handler = _HANDLERS.get(kind)
+@dataclass(frozen=True)
+class Counted:
+    """Nothing to do but count (``rx_ignored``: no handler; ``rx_foreign``: not for us)."""
+
+    counter: str
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Answer on the link it came from at once (PING, FTP); ``counter`` counted first if set."""
+
+    message: Any
+    counter: str | None = None
+
+
+@dataclass(frozen=True)
+class CommandIntent:
+    """A COMMAND_LONG/INT for this vehicle: the commander decides, the ack follows."""
+
+    command: Command
+
+
+@dataclass(frozen=True)
+class Handle:
+    """A message for one of the vehicle's services, by ``kind``: ``setpoint``, ``param``,
+    ``timesync``, ``heartbeat``, ``signing``, ``mission``."""
+
+    kind: str
+    msg: Any
+
+
+@dataclass(frozen=True)
+class Unflown:
+    """A setpoint PX4 flies but this emulator does not: counted, refused with one STATUSTEXT."""
+
+    kind: str
+    """The message name."""
+    text: str
+    """Why, for the STATUSTEXT."""
+
+
+Intent = Counted | Reply | CommandIntent | Handle | Unflown
+FOREIGN = Counted("rx_foreign")
+
+
+def route(sysid: int, msg) -> Intent | None:
+    """What vehicle ``sysid`` is to do with one decoded message (None: nothing)."""
+    handler = _HANDLERS.get(msg.get_type())
     if handler is None:
-        v.counters.inc("rx_ignored")
-        return
-    handler(v, msg, link, addr)
+        return Counted("rx_ignored")
+    return handler(sysid, msg)
 
 
-def _on_command(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    if not command_for_us(v, msg):
-        v.counters.inc("rx_foreign")
-        return
-    cmd = command_from(msg)
-    v.counters.inc("commands")
-    v.handle_command(cmd, link)
+def _on_command(sysid: int, msg) -> Intent | None:
+    if not command_for_us(sysid, msg):
+        return FOREIGN
+    return CommandIntent(command_from(msg))
 
 
-def _on_setpoint(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    if not addressed_to_us(v, msg.target_system, msg.target_component):
-        v.counters.inc("rx_foreign")
-        return
-    v.handle_setpoint(msg)
+def _addressed(kind: str):
+    def on(sysid: int, msg) -> Intent:
+        if not addressed_to_us(sysid, msg.target_system, msg.target_component):
+            return FOREIGN
+        return Handle(kind, msg)
+
+    return on
 
 
-def _on_param(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    if not addressed_to_us(v, msg.target_system, msg.target_component):
-        v.counters.inc("rx_foreign")
-        return
-    v.params_service.handle(msg, link)
+def _unaddressed(kind: str):
+    return lambda sysid, msg: Handle(kind, msg)
 
 
-def _on_timesync(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    reply = v.timesync_reply(msg)
-    if reply is not None:
-        link.send(reply)
-
-
-def _on_ping(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
+def _on_ping(sysid: int, msg) -> Intent | None:
     if msg.target_system == 0 and msg.target_component == 0:
         hdr = msg.get_header()
-        link.send(
+        return Reply(
             mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, hdr.srcSystem, hdr.srcComponent)
         )
+    return None
 
 
-def _on_heartbeat(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    v.heard_heartbeat(msg, link, addr)
-
-
-def _on_setup_signing(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    if not addressed_to_us(v, msg.target_system, msg.target_component):
-        v.counters.inc("rx_foreign")
-        return
-    v.handle_setup_signing(msg, bool(getattr(msg, "_signed", False)))
-
-
-def _on_mission(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    if not v.mission_service.addressed(msg):
-        v.counters.inc("rx_foreign")
-        return
-    v.mission_service.handle(msg, link, v.now)
-
-
-def _on_ftp(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
-    if not ftp.addressed(v.sysid, msg):
-        v.counters.inc("rx_foreign")
-        return
-    v.counters.inc("ftp_requests")
+def _on_ftp(sysid: int, msg) -> Intent:
+    if not ftp.addressed(sysid, msg):
+        return FOREIGN
     hdr = msg.get_header()
-    link.send(ftp.reply(msg, hdr.srcSystem, hdr.srcComponent))
+    return Reply(ftp.reply(msg, hdr.srcSystem, hdr.srcComponent), "ftp_requests")
 
 
 _UNFLOWN = {
@@ -156,20 +172,14 @@ _UNFLOWN = {
 }
 
 
-def _on_unflown(v: EmulatedPx4, msg, link: Link, addr: Address) -> None:
+def _on_unflown(sysid: int, msg) -> Intent:
     kind = msg.get_type()
     target = (msg.target, 1) if kind == "MANUAL_CONTROL" else (
         msg.target_system, msg.target_component,
     )  # fmt: skip
-    if not addressed_to_us(v, *target):
-        v.counters.inc("rx_foreign")
-        return
-    counter = f"setpoint_unsupported.{kind.lower()}"
-    first = v.counters[counter] == 0
-    v.counters.inc(counter)
-    if first:
-        hint = "use SET_POSITION_TARGET_LOCAL_NED"
-        v.statustext(mavlink.MAV_SEVERITY_WARNING, f"{kind} ignored: {_UNFLOWN[kind]}; {hint}")
+    if not addressed_to_us(sysid, *target):
+        return FOREIGN
+    return Unflown(kind, _UNFLOWN[kind])
 
 
 _MISSION_KINDS = (
@@ -180,15 +190,15 @@ _MISSION_KINDS = (
 _HANDLERS = {
     "COMMAND_LONG": _on_command,
     "COMMAND_INT": _on_command,
-    "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint,
-    "PARAM_REQUEST_LIST": _on_param,
-    "PARAM_REQUEST_READ": _on_param,
-    "PARAM_SET": _on_param,
-    "TIMESYNC": _on_timesync,
+    "SET_POSITION_TARGET_LOCAL_NED": _addressed("setpoint"),
+    "PARAM_REQUEST_LIST": _addressed("param"),
+    "PARAM_REQUEST_READ": _addressed("param"),
+    "PARAM_SET": _addressed("param"),
+    "TIMESYNC": _unaddressed("timesync"),
     "PING": _on_ping,
-    "HEARTBEAT": _on_heartbeat,
-    "SETUP_SIGNING": _on_setup_signing,
+    "HEARTBEAT": _unaddressed("heartbeat"),
+    "SETUP_SIGNING": _addressed("signing"),
     "FILE_TRANSFER_PROTOCOL": _on_ftp,
-    **{kind: _on_mission for kind in _MISSION_KINDS},
+    **{kind: _unaddressed("mission") for kind in _MISSION_KINDS},  # its own addressing rule
     **{kind: _on_unflown for kind in _UNFLOWN},
 }

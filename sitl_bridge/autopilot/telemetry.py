@@ -15,14 +15,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion import frames
 from sitl_bridge.autopilot import modes
+from sitl_bridge.autopilot.snapshot import Snapshot
 
 if TYPE_CHECKING:
-    from sitl_bridge.autopilot.vehicle import EmulatedPx4
+    from sitl_bridge.autopilot.view import AutopilotView
 
-GRAVITY = 9.81
 _NAN_COV = [math.nan] + [0.0] * 20
-# Earth's field near PX4's default home (Zurich), NED, gauss.
-_MAG_NED = np.array([0.216, 0.006, 0.423])
 
 # SYS_STATUS sensor bits PX4 reports for a healthy multicopter (MAV_SYS_STATUS_SENSOR_*).
 SENSORS = (
@@ -44,36 +42,6 @@ PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 EXTENSION_USED = mavlink.MAV_SYS_STATUS_EXTENSION_USED
 
 
-class Snapshot:
-    """The fleet's state in MAVLink frames at one instant (arrays over plant rows)."""
-
-    def __init__(self, plant, wind: np.ndarray, origins_enu: np.ndarray, geodetic, now_us: int):
-        self.now_us = now_us
-        self.pos_enu = np.array(plant.position)
-        self.vel_enu = np.array(plant.velocity)
-        q_enu = np.array(plant.quaternion)
-        self.q_ned = frames.quat_enu_flu_to_ned_frd(q_enu)
-        self.euler = frames.quat_to_euler(self.q_ned)
-        self.rates_frd = frames.body_flu_to_frd(np.array(plant.body_rates))
-        self.pos_ned = frames.enu_to_ned(self.pos_enu - origins_enu)
-        self.vel_ned = frames.enu_to_ned(self.vel_enu)
-        self.vel_body = frames.body_flu_to_frd(frames.world_to_body(q_enu, self.vel_enu))
-        specific = np.array(plant.acceleration) + np.array([0.0, 0.0, GRAVITY])
-        self.accel_body = frames.body_flu_to_frd(frames.world_to_body(q_enu, specific))
-        self.mag_body = frames.world_to_body(
-            self.q_ned, np.broadcast_to(_MAG_NED, q_enu[:, 1:].shape)
-        )
-        self.lla = frames.enu_to_geodetic(geodetic, self.pos_enu)
-        self.air_speed = np.linalg.norm(self.vel_enu - wind, axis=1)
-        self.ground_speed = np.linalg.norm(self.vel_enu[:, :2], axis=1)
-        self.heading_deg = np.degrees(np.mod(self.euler[:, 2], 2.0 * np.pi))
-        self.course_deg = np.degrees(
-            np.mod(np.arctan2(self.vel_ned[:, 1], self.vel_ned[:, 0]), 2 * np.pi)
-        )
-        self.throttle = np.array(plant.thrust) / (4.0 * plant.params.max_motor_thrust)
-        self.landed = np.array(plant.landed)
-
-
 def _ms(now_us: int) -> int:
     return (now_us // 1000) & 0xFFFFFFFF
 
@@ -86,7 +54,7 @@ def _mm(value: float) -> int:
     return round(value * 1000.0)
 
 
-def heartbeat(v: EmulatedPx4, s: Snapshot, i: int):
+def heartbeat(v: AutopilotView, s: Snapshot, i: int):
     c = v.commander
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR,
@@ -98,7 +66,7 @@ def heartbeat(v: EmulatedPx4, s: Snapshot, i: int):
     )
 
 
-def sys_status(v: EmulatedPx4, s: Snapshot, i: int):
+def sys_status(v: AutopilotView, s: Snapshot, i: int):
     health = SENSORS
     if v.commander.armable(s.now_us / 1e6, v.offboard_valid(s.now_us / 1e6)):
         health |= PREARM
@@ -109,17 +77,17 @@ def sys_status(v: EmulatedPx4, s: Snapshot, i: int):
     )  # fmt: skip
 
 
-def extended_sys_state(v: EmulatedPx4, s: Snapshot, i: int):
+def extended_sys_state(v: AutopilotView, s: Snapshot, i: int):
     return mavlink.MAVLink_extended_sys_state_message(0, v.landed_state(bool(s.landed[i])))
 
 
-def attitude(v: EmulatedPx4, s: Snapshot, i: int):
+def attitude(v: AutopilotView, s: Snapshot, i: int):
     r, p, y = s.euler[i]
     wx, wy, wz = s.rates_frd[i]
     return mavlink.MAVLink_attitude_message(_ms(v.boot_us(s.now_us)), r, p, y, wx, wy, wz)
 
 
-def attitude_quaternion(v: EmulatedPx4, s: Snapshot, i: int):
+def attitude_quaternion(v: AutopilotView, s: Snapshot, i: int):
     q = s.q_ned[i]
     wx, wy, wz = s.rates_frd[i]
     return mavlink.MAVLink_attitude_quaternion_message(
@@ -127,13 +95,13 @@ def attitude_quaternion(v: EmulatedPx4, s: Snapshot, i: int):
     )
 
 
-def local_position_ned(v: EmulatedPx4, s: Snapshot, i: int):
+def local_position_ned(v: AutopilotView, s: Snapshot, i: int):
     x, y, z = s.pos_ned[i]
     vx, vy, vz = s.vel_ned[i]
     return mavlink.MAVLink_local_position_ned_message(_ms(v.boot_us(s.now_us)), x, y, z, vx, vy, vz)
 
 
-def odometry(v: EmulatedPx4, s: Snapshot, i: int):
+def odometry(v: AutopilotView, s: Snapshot, i: int):
     x, y, z = s.pos_ned[i]
     vx, vy, vz = s.vel_body[i]
     wx, wy, wz = s.rates_frd[i]
@@ -144,7 +112,7 @@ def odometry(v: EmulatedPx4, s: Snapshot, i: int):
     )  # fmt: skip
 
 
-def global_position_int(v: EmulatedPx4, s: Snapshot, i: int):
+def global_position_int(v: AutopilotView, s: Snapshot, i: int):
     lat, lon, alt = s.lla[i]
     alt += v.alt_lift
     vn, ve, vd = s.vel_ned[i]
@@ -156,7 +124,7 @@ def global_position_int(v: EmulatedPx4, s: Snapshot, i: int):
     )  # fmt: skip
 
 
-def gps_raw_int(v: EmulatedPx4, s: Snapshot, i: int):
+def gps_raw_int(v: AutopilotView, s: Snapshot, i: int):
     lat, lon, alt = s.lla[i]
     alt += v.alt_lift
     return mavlink.MAVLink_gps_raw_int_message(
@@ -166,14 +134,14 @@ def gps_raw_int(v: EmulatedPx4, s: Snapshot, i: int):
     )  # fmt: skip
 
 
-def gps_global_origin(v: EmulatedPx4, s: Snapshot, i: int):
+def gps_global_origin(v: AutopilotView, s: Snapshot, i: int):
     lat, lon, alt = v.origin_lla
     return mavlink.MAVLink_gps_global_origin_message(
         _deg7(lat), _deg7(lon), _mm(alt), v.boot_us(s.now_us)
     )
 
 
-def home_position(v: EmulatedPx4, s: Snapshot, i: int):
+def home_position(v: AutopilotView, s: Snapshot, i: int):
     lat, lon, alt = frames.enu_to_geodetic(v.geodetic, v.home_enu)
     x, y, z = v.local.to_ned(v.home_enu)
     return mavlink.MAVLink_home_position_message(
@@ -191,7 +159,7 @@ def home_position(v: EmulatedPx4, s: Snapshot, i: int):
     )
 
 
-def altitude(v: EmulatedPx4, s: Snapshot, i: int):
+def altitude(v: AutopilotView, s: Snapshot, i: int):
     amsl = s.lla[i, 2] + v.alt_lift
     t_us, rel = v.boot_us(s.now_us), s.pos_enu[i, 2] - v.home_enu[2]
     return mavlink.MAVLink_altitude_message(
@@ -200,14 +168,14 @@ def altitude(v: EmulatedPx4, s: Snapshot, i: int):
     )  # fmt: skip
 
 
-def vfr_hud(v: EmulatedPx4, s: Snapshot, i: int):
+def vfr_hud(v: AutopilotView, s: Snapshot, i: int):
     return mavlink.MAVLink_vfr_hud_message(
         s.air_speed[i], s.ground_speed[i], int(s.heading_deg[i]) % 360,
         round(min(max(s.throttle[i], 0.0), 1.0) * 100), s.lla[i, 2] + v.alt_lift, -s.vel_ned[i, 2],
     )  # fmt: skip
 
 
-def highres_imu(v: EmulatedPx4, s: Snapshot, i: int):
+def highres_imu(v: AutopilotView, s: Snapshot, i: int):
     ax, ay, az = s.accel_body[i]
     wx, wy, wz = s.rates_frd[i]
     mx, my, mz = s.mag_body[i]
@@ -218,14 +186,14 @@ def highres_imu(v: EmulatedPx4, s: Snapshot, i: int):
     )
 
 
-def estimator_status(v: EmulatedPx4, s: Snapshot, i: int):
+def estimator_status(v: AutopilotView, s: Snapshot, i: int):
     flags = 0x3FF  # attitude, velocities, positions (rel/abs, horizontal/vertical), predictions
     return mavlink.MAVLink_estimator_status_message(
         v.boot_us(s.now_us), flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.3, 0.5
     )
 
 
-def battery_status(v: EmulatedPx4, s: Snapshot, i: int):
+def battery_status(v: AutopilotView, s: Snapshot, i: int):
     b = v.battery
     return mavlink.MAVLink_battery_status_message(
         0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
@@ -234,7 +202,7 @@ def battery_status(v: EmulatedPx4, s: Snapshot, i: int):
     )  # fmt: skip
 
 
-def position_target_local_ned(v: EmulatedPx4, s: Snapshot, i: int):
+def position_target_local_ned(v: AutopilotView, s: Snapshot, i: int):
     sp = v.applied_setpoint
     pos = v.local.to_ned(sp[0:3])
     vel = frames.enu_to_ned(sp[3:6])
@@ -251,22 +219,22 @@ def position_target_local_ned(v: EmulatedPx4, s: Snapshot, i: int):
     )
 
 
-def system_time(v: EmulatedPx4, s: Snapshot, i: int):
+def system_time(v: AutopilotView, s: Snapshot, i: int):
     return mavlink.MAVLink_system_time_message(
         v.clock.unix_usec(s.now_us), _ms(v.boot_us(s.now_us))
     )
 
 
-def timesync(v: EmulatedPx4, s: Snapshot, i: int):
+def timesync(v: AutopilotView, s: Snapshot, i: int):
     return mavlink.MAVLink_timesync_message(0, v.boot_us(s.now_us) * 1000)
 
 
-def ping(v: EmulatedPx4, s: Snapshot, i: int):
+def ping(v: AutopilotView, s: Snapshot, i: int):
     v.ping_seq = (v.ping_seq + 1) & 0xFFFFFFFF
     return mavlink.MAVLink_ping_message(v.boot_us(s.now_us), v.ping_seq, 0, 0)
 
 
-def autopilot_version(v: EmulatedPx4, s: Snapshot, i: int):
+def autopilot_version(v: AutopilotView, s: Snapshot, i: int):
     # Only what is emulated: the mission transfer in both encodings (MAVSDK refuses to transfer
     # without MISSION_INT; missions are stored, never flown), not FENCE/RALLY (nothing enforced),
     # FTP (every request is NAKed), SET_ATTITUDE_TARGET or FLIGHT_TERMINATION.

@@ -14,7 +14,6 @@ import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -30,7 +29,17 @@ from sitl_bridge.autopilot.modes import NavState
 from sitl_bridge.autopilot.navigator import Navigator
 from sitl_bridge.autopilot.param_protocol import ParamService
 from sitl_bridge.autopilot.params import ParamStore, param_specs
-from sitl_bridge.autopilot.receiver import Command, ack
+from sitl_bridge.autopilot.receiver import (
+    Command,
+    CommandIntent,
+    Counted,
+    Handle,
+    Reply,
+    Unflown,
+    ack,
+)
+from sitl_bridge.autopilot.setup import Battery, Quirks, VehicleSetup
+from sitl_bridge.autopilot.snapshot import Snapshot
 from sitl_bridge.autopilot.streams import StreamSchedule
 from sitl_bridge.autopilot.timesync import TimeBase, timesync_reply
 
@@ -39,54 +48,7 @@ STATUSTEXT_REPEAT_S = 1.0
 MAX_INBOX = 5000
 """Messages queued for one step beyond this are dropped and counted (``rx_overflow``)."""
 
-
-@dataclass(frozen=True)
-class VehicleSetup:
-    """What one emulated autopilot is told at boot."""
-
-    vehicle_id: str
-    """Fleet id (logs, stats)."""
-    index: int
-    """PX4 instance number: position in the fleet file, from 0."""
-    slot: int
-    """Row of the shared plant this vehicle flies."""
-    geodetic: frames.GeodeticOrigin
-    """Geodetic position of the world ENU origin."""
-    local_origin_enu: tuple[float, float, float]
-    """Where this autopilot's LOCAL_POSITION_NED origin (its EKF origin) sits in the world."""
-    param_overrides: dict[str, float] = field(default_factory=dict)
-    """Boot values overriding PX4's defaults ([sitl.params])."""
-    signing_key: bytes | None = None
-    """MAVLink 2 signing key at boot (None: unsigned until SETUP_SIGNING)."""
-    unsigned_allowed: frozenset[int] = frozenset()
-    """Message ids accepted unsigned on a signed link."""
-    role: str = ""
-    """Fleet role (``leader`` / ``follower``), for the ground-truth file."""
-    quirks: Quirks = field(default_factory=lambda: Quirks())
-    """How this autopilot differs from an idle, freshly booted one ([sitl] quirk keys)."""
-
-    @property
-    def sysid(self) -> int:
-        return self.index + 1
-
-
-@dataclass(frozen=True)
-class Quirks:
-    """A real fleet's autopilots: booted at different moments, homes at other altitudes, and
-    slow under load (px4-facts.md). The defaults are an idle PX4 booted with the bridge."""
-
-    boot_offset_s: float = 0.0
-    """This autopilot's boot clock reads this much more than the bridge's (whole ms)."""
-    home_alt_offset_m: float = 0.0
-    """Home, EKF origin and every altitude this autopilot reports sit this much above the
-    fleet origin's datum (PX4 SIH's default home is 489.4 m)."""
-    commander_delay_s: float = 0.0
-    """Mode changes and arming/disarming are decided this long (simulated) after the request:
-    DO_SET_MODE is acked ACCEPTED at once, its verdict and the arming ack come with the change."""
-    missed_param_echoes: int = 0
-    """The first this many PARAM_SET / PARAM_REQUEST_READ answers are not sent (set applies)."""
-    refused_lands: int = 0
-    """The first this many LAND requests are refused (TEMPORARILY_REJECTED)."""
+__all__ = ["MAX_INBOX", "Battery", "EmulatedPx4", "Quirks", "VehicleSetup"]
 
 
 SLOW_COMMANDS = frozenset(
@@ -99,18 +61,6 @@ SLOW_COMMANDS = frozenset(
     }
 )
 """What a busy commander decides late (``Quirks.commander_delay_s``)."""
-
-
-@dataclass(frozen=True)
-class Battery:
-    """A fresh 1S pack; drain is not emulated."""
-
-    voltage_mv: int = 4150
-    """Cell voltage, mV."""
-    current_ca: int = 150
-    """Current, cA (1.5 A, about hover for a 60 g quadrotor)."""
-    remaining: int = 100
-    """State of charge, %."""
 
 
 class EmulatedPx4:
@@ -144,7 +94,7 @@ class EmulatedPx4:
         self.ping_seq = 0
         self.now = 0.0
         self.now_us = 0
-        self.last_snapshot: telemetry.Snapshot | None = None
+        self.last_snapshot: Snapshot | None = None
         self.signing_key = setup.signing_key
         self._deferred_acks: list[tuple[Link, Command, int]] = []
         quirks = setup.quirks
@@ -229,7 +179,7 @@ class EmulatedPx4:
         while self.inbox:
             msg, link, addr = self.inbox.popleft()
             try:
-                receiver.dispatch(self, msg, link, addr)
+                self.dispatch(msg, link, addr)
             except Exception:  # a bug must not let one message take the bridge down
                 self.counters.inc("rx_handler_error")
 
@@ -266,7 +216,7 @@ class EmulatedPx4:
             self.commander.mode_done(NavState.HOLD)
         self.commander.update(self.now, landed, self.offboard_valid())
 
-    def emit(self, snap: telemetry.Snapshot, tick_link: Link | None = None) -> None:
+    def emit(self, snap: Snapshot, tick_link: Link | None = None) -> None:
         """Send what is due at ``snap.now_us``; with ``tick_link``, end with the lockstep tick."""
         self.params_service.pump()
         self.mission_service.pump(self.now)
@@ -281,14 +231,14 @@ class EmulatedPx4:
                 link.send(telemetry.attitude(self, snap, self.slot))
                 link.send(telemetry.local_position_ned(self, snap, self.slot))
 
-    def send_tick(self, snap: telemetry.Snapshot, link: Link, heartbeat: bool = False) -> None:
+    def send_tick(self, snap: Snapshot, link: Link, heartbeat: bool = False) -> None:
         """Re-send the current lockstep tick (a companion that attached late or lost it)."""
         if heartbeat:
             link.send(telemetry.heartbeat(self, snap, self.slot))
         link.send(telemetry.attitude(self, snap, self.slot))
         link.send(telemetry.local_position_ned(self, snap, self.slot))
 
-    def send_state(self, snap: telemetry.Snapshot, link: Link) -> None:
+    def send_state(self, snap: Snapshot, link: Link) -> None:
         """Every stream once, then the tick: what a companion attaching to a waiting lockstep
         clock needs before it can answer (GPS_GLOBAL_ORIGIN, HOME_POSITION, health, ...)."""
         skip = {"PING", "TIMESYNC", "ATTITUDE", "LOCAL_POSITION_NED"}
@@ -296,7 +246,7 @@ class EmulatedPx4:
             link.send(telemetry.BUILDERS[name](self, snap, self.slot))
         self.send_tick(snap, link)
 
-    def send_heartbeat(self, snap: telemetry.Snapshot) -> None:
+    def send_heartbeat(self, snap: Snapshot) -> None:
         """HEARTBEAT on every link now (a lockstep bridge waiting at t = 0 keeps announcing
         itself, so a companion on ``udpin`` learns where it is, as PX4's 1 Hz heartbeat would)."""
         msg = telemetry.heartbeat(self, snap, self.slot)
@@ -357,7 +307,54 @@ class EmulatedPx4:
         if spec.flight:
             self.plant.set_flight_param(self.slot, spec.name, value)
 
-    # -- handlers (called by receiver.dispatch) -------------------------------------------
+    # -- acting on what the receiver routes -----------------------------------------------
+
+    def dispatch(self, msg, link: Link, addr: Address) -> None:
+        """Act on one message as :func:`receiver.route` decodes it."""
+        intent = receiver.route(self.sysid, msg)
+        match intent:
+            case None:
+                return
+            case Counted(counter):
+                self.counters.inc(counter)
+            case Reply(message, counter):
+                if counter:
+                    self.counters.inc(counter)
+                link.send(message)
+            case CommandIntent(cmd):
+                self.counters.inc("commands")
+                self.handle_command(cmd, link)
+            case Unflown(kind, why):
+                self._unflown(kind, why)
+            case Handle(kind, m):
+                self._service(kind, m, link)
+
+    def _service(self, kind: str, msg, link: Link) -> None:
+        if kind == "setpoint":
+            self.handle_setpoint(msg)
+        elif kind == "param":
+            self.params_service.handle(msg, link)
+        elif kind == "timesync":
+            reply = timesync_reply(msg, self.boot_us(self.now_us))
+            if reply is not None:
+                link.send(reply)
+        elif kind == "heartbeat":
+            self.counters.inc("rx_heartbeats")
+        elif kind == "signing":
+            self.handle_setup_signing(msg, bool(getattr(msg, "_signed", False)))
+        elif kind == "mission":
+            if not self.mission_service.addressed(msg):
+                self.counters.inc("rx_foreign")
+                return
+            self.mission_service.handle(msg, link, self.now)
+
+    def _unflown(self, kind: str, why: str) -> None:
+        counter = f"setpoint_unsupported.{kind.lower()}"
+        first = self.counters[counter] == 0
+        self.counters.inc(counter)
+        if first:
+            hint = "use SET_POSITION_TARGET_LOCAL_NED"
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{kind} ignored: {why}; {hint}")
 
     def handle_setpoint(self, msg) -> None:
         i = self.slot
@@ -403,12 +400,6 @@ class EmulatedPx4:
             self._deferred_acks.append((link, cmd, outcome.result))
         else:
             ack(link, cmd, outcome.result)
-
-    def heard_heartbeat(self, msg, link: Link, addr: Address) -> None:
-        self.counters.inc("rx_heartbeats")
-
-    def timesync_reply(self, msg):
-        return timesync_reply(msg, self.boot_us(self.now_us))
 
     def handle_setup_signing(self, msg, signed: bool) -> None:
         refusal = signing.setup_signing_refusal(self.signing_key, signed, self.commander.armed)

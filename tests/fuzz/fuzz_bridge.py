@@ -1,5 +1,5 @@
 """Fuzz the bridge's receiver: datagrams -> the vehicle link's ``datagram_received`` (pymavlink
-framing, signing) -> the emulated PX4's inbox and ``receiver.dispatch`` -> commander,
+framing, signing) -> the emulated PX4's inbox and ``EmulatedPx4.dispatch`` -> commander,
 offboard, params, then physics steps; a real ``Bridge`` from a small fleet file, no sockets.
 
 The first input byte picks the set-up (bit 0: signing key at boot). The rest are
@@ -26,6 +26,7 @@ with atheris.instrument_imports(include=runner.INSTRUMENTED):
     from companion.config import parse_fleet_config
     from companion.link import signature
     from sitl_bridge.autopilot import receiver, signing
+    from sitl_bridge.autopilot.vehicle import EmulatedPx4
     from sitl_bridge.bridge.core import Bridge
     from sitl_bridge.bridge.endpoints import resolve_endpoints
     from sitl_bridge.config import ClockMode, load_simulation_config
@@ -92,7 +93,7 @@ class _Errors(logging.Handler):
 ERRORS = _Errors()
 logging.getLogger("sitl_bridge").addHandler(ERRORS)
 logging.getLogger("sitl_bridge").propagate = False
-_dispatch = receiver.dispatch
+_dispatch = EmulatedPx4.dispatch
 _raised: list[BaseException] = []
 
 
@@ -104,7 +105,7 @@ def _loud_dispatch(v, msg, link, addr) -> None:
         raise
 
 
-receiver.dispatch = _loud_dispatch  # process_inbox swallows handler errors; keep them
+EmulatedPx4.dispatch = _loud_dispatch  # process_inbox swallows handler errors; keep them
 
 
 def _check_raised() -> None:

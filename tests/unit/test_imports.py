@@ -16,16 +16,6 @@ ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("companion", "sitl_bridge")
 
 ALLOWED_MODULE_CYCLES = {
-    # issue 10 item 3: the receiver, the commands and the telemetry take the whole EmulatedPx4
-    # and call back into it (sitl_bridge/autopilot/ is being changed by another helper now).
-    frozenset(
-        {
-            "sitl_bridge.autopilot.commands",
-            "sitl_bridge.autopilot.receiver",
-            "sitl_bridge.autopilot.telemetry",
-            "sitl_bridge.autopilot.vehicle",
-        }
-    ),
     # issue 10 item 3: fleet sitl, its --netns half, its watch and the PX4 harness import each
     # other (the last two only SitlRun, for type checking): ends when fleet/sitl/ is a package
     # whose run state lives in a module of its own.
