@@ -12,7 +12,7 @@ import argparse
 import tomllib
 from pathlib import Path
 
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 
 
 def moved(data: dict, base: int) -> dict:

@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", help="address of a running Dask scheduler (default: local)")
     w.add_argument("--workers", type=count(1), help="local worker processes (default: CPU count)")
 
-    from sitl_bridge.fleet import sitl_cli
+    from sitl_bridge.fleet.sitl import cli as sitl_cli
 
     sitl_cli.add_parser(sub)
 
@@ -221,7 +221,7 @@ def _new(args) -> int:
 
 
 def _sitl(args) -> int:
-    from sitl_bridge.fleet import sitl_cli
+    from sitl_bridge.fleet.sitl import cli as sitl_cli
 
     return sitl_cli.run(args)
 

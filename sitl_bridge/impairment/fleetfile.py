@@ -87,7 +87,7 @@ def derive_fleet(topo: TopologyView, data: dict, base_dir: Path | None = None) -
 
 def write_fleet_file(topo: TopologyView, source: Path | dict, target: Path) -> Path:
     """Derive from a fleet file (or its parsed dict) and write it to ``target``."""
-    from sitl_bridge.fleet.sweep.toml import dumps
+    from sitl_bridge.toml_write import dumps
 
     if isinstance(source, dict):
         data, base, origin = source, None, "a generated fleet"

@@ -1,6 +1,6 @@
 """``fleet sitl --autopilot px4``: one real PX4 SIH per vehicle, its ground truth recorded.
 
-:class:`Px4Fleet` replaces ``sitl-bridge`` in the harness (``sitl_bridge/fleet/sitl.py``): it
+:class:`Px4Fleet` replaces ``sitl-bridge`` in the harness (``sitl_bridge/fleet/sitl/``): it
 starts instance k for vehicle k with its home at the vehicle's start in the fleet's geodetic
 frame (``[fleet] origin`` + ``initial``, through :mod:`companion.frames`), ``[sitl.params]`` as
 PX4 boot parameters, and records SIH's ground truth (:mod:`.truth`). The companions then run

@@ -21,8 +21,8 @@ import numpy as np
 
 from companion.recorder import read_flight_log
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run
-from sitl_bridge.fleet.sitl_watch import latest_time as _latest_time
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.fleet.sitl.watch import latest_time as _latest_time
+from sitl_bridge.toml_write import dumps
 
 PORT_RANGE = (25000, 29999)
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -3,7 +3,7 @@
 Four flights of the smallest containment fleet (``tests/conftest.py`` ``minimal_fleet``:
 leaders L1 and L2, follower F1 between them; 50 Hz control, a 10 s mission) fly at the same
 time, each as one ``sitl-bridge --lockstep`` plus one ``companion`` process per vehicle
-(``sitl_bridge/fleet/sitl.py``), a real Mosquitto broker per flight, real UDP on loopback:
+(``sitl_bridge/fleet/sitl/``), a real Mosquitto broker per flight, real UDP on loopback:
 
 - ``reference``: nothing happens to it; its telemetry is checked against the bridge's ground
   truth and its ``states.csv`` is what the next flight is compared with.
@@ -68,7 +68,7 @@ from companion.mesh.packet import PacketCodec, VehicleState
 from companion.mesh.settings import parse_mesh_section
 from companion.recorder import read_flight_log
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run, teardown
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import minimal_fleet
 from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
 

@@ -22,7 +22,7 @@ import pytest
 
 from companion.bus import OperatorBus, parse_mqtt_section
 from companion.config import load_fleet_config
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import REPO, minimal_fleet
 from tests.fixtures.mosquitto import Mosquitto
 

@@ -33,7 +33,7 @@ import pytest
 from companion.config import load_fleet_config
 from companion.control.safety.barrier import silent_reach
 from companion.safety_settings import parse_safety_section
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import REPO, minimal_fleet
 
 pytestmark = pytest.mark.timeout(400)

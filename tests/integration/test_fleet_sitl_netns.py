@@ -24,9 +24,9 @@ import pytest
 
 from companion.config import load_fleet_config
 from sitl_bridge.fleet.sitl import ports_in_use
-from sitl_bridge.fleet.sweep.toml import dumps
 from sitl_bridge.impairment import find
 from sitl_bridge.impairment.processes import running
+from sitl_bridge.toml_write import dumps
 from tests.conftest import REPO, minimal_fleet
 from tests.fixtures.netns import assert_no_leftovers, netns_clean  # noqa: F401
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import minimal_fleet, run_fleet
 from tests.integration.test_fleet_sitl import port_block  # noqa: F401 (fixture)
 

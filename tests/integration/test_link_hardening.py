@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.link.connection import MavlinkConnection
 from companion.link.px4 import Px4Mode
 from companion.link.url import LinkUrl
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import minimal_fleet
 from tests.integration import test_fleet_sitl as sitl_tests
 from tests.integration.test_fleet_sitl import MISSION_S, START_AT_S, ground_truth

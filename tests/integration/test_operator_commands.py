@@ -3,7 +3,7 @@ a start after the mission completed, and ``fleet command`` from the command line
 
 Two flights of the smallest containment fleet (``minimal_fleet``: L1, L2, F1; 50 Hz, a 12 s
 mission, every vehicle landing at its end) fly at the same time, each one ``sitl-bridge
---lockstep`` plus one ``companion`` per vehicle (``sitl_bridge/fleet/sitl.py``) and a real
+--lockstep`` plus one ``companion`` per vehicle (``sitl_bridge/fleet/sitl/``) and a real
 Mosquitto. Commands must be stamped and HMAC-signed (``[mqtt] command_auth = "hmac"``):
 
 - ``flood``: at mission time 2 s, 1,000 signed commands to F1, hold and start alternating
@@ -41,7 +41,7 @@ import pytest
 
 from companion.bus.signing import build_command
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run, teardown
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import REPO, minimal_fleet
 from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
 

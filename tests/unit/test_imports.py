@@ -2,9 +2,9 @@
 
 Two levels: modules (``a.b.c`` imports ``a.b.d``), and the folders of docs/architecture.md
 (``companion.config``, ``sitl_bridge.vehicle``, ... : a module's first two name parts), where a
-cycle means two parts that each need the other. The cycles still left sit in code other changes
-own this session; each is listed below by name and must be emptied by a later session. A listed
-cycle that no longer exists fails the test too, so the lists only shrink.
+cycle means two parts that each need the other. There are none, and none may come back: imports
+inside functions and under ``TYPE_CHECKING`` count too (a cycle "for type checking only" still
+ties two modules together for a reader).
 """
 
 from __future__ import annotations
@@ -14,28 +14,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("companion", "sitl_bridge")
-
-ALLOWED_MODULE_CYCLES = {
-    # issue 10 item 3: fleet sitl, its --netns half, its watch and the PX4 harness import each
-    # other (the last two only SitlRun, for type checking): ends when fleet/sitl/ is a package
-    # whose run state lives in a module of its own.
-    frozenset(
-        {
-            "sitl_bridge.fleet.sitl",
-            "sitl_bridge.fleet.sitl_netns",
-            "sitl_bridge.fleet.sitl_watch",
-            "sitl_bridge.px4sitl.harness",
-        }
-    ),
-}
-
-ALLOWED_PART_CYCLES = {
-    # impairment/fleetfile.py writes through fleet/sweep/toml.py while fleet/sitl*.py drive the
-    # impairment: ends when the impairment moves under fleet/sitl/ (issue 10 item 2).
-    # px4sitl/harness.py names SitlRun for type checking only (same end).
-    frozenset({"sitl_bridge.fleet", "sitl_bridge.impairment", "sitl_bridge.px4sitl"}),
-}
-
 
 def _modules() -> dict[str, tuple[Path, bool]]:
     out = {}
@@ -149,16 +127,12 @@ def test_the_graph_sees_the_imports_it_must():
 
 def test_no_import_cycle_between_modules():
     cycles = _cycles(_graph())
-    assert cycles - ALLOWED_MODULE_CYCLES == set(), f"new import cycles: {_show(cycles)}"
-    gone = ALLOWED_MODULE_CYCLES - cycles
-    assert not gone, f"no longer cycles, remove from ALLOWED_MODULE_CYCLES: {_show(gone)}"
+    assert cycles == set(), f"import cycles: {_show(cycles)}"
 
 
 def test_no_cycle_between_the_architecture_folders():
     cycles = _cycles(_part_graph(_graph()))
-    assert cycles - ALLOWED_PART_CYCLES == set(), f"new cycles between folders: {_show(cycles)}"
-    gone = ALLOWED_PART_CYCLES - cycles
-    assert not gone, f"no longer cycles, remove from ALLOWED_PART_CYCLES: {_show(gone)}"
+    assert cycles == set(), f"cycles between folders: {_show(cycles)}"
 
 
 def test_control_code_imports_only_control_frames_and_errors():

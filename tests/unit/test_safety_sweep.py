@@ -13,7 +13,7 @@ from companion.safety_settings import parse_safety_section
 from sitl_bridge.fleet.sweep.config import SweepSettings, Topology, parse_sweep_section
 from sitl_bridge.fleet.sweep.draw import ARMS, arm_table, draw_scenario
 from sitl_bridge.fleet.sweep.stats import arm_summary, clopper_pearson, paired_costs
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 from tests.conftest import PAPER, minimal_fleet
 
 

@@ -30,7 +30,7 @@ from sitl_bridge.fleet.sweep.draw import ARMS, arm_table, draw_scenario
 from sitl_bridge.fleet.sweep.report import write_outputs
 from sitl_bridge.fleet.sweep.run import run_one
 from sitl_bridge.fleet.sweep.stats import arm_summary, paired_costs
-from sitl_bridge.fleet.sweep.toml import dumps
+from sitl_bridge.toml_write import dumps
 
 
 class RunCounter(ProgressBar):

@@ -113,13 +113,9 @@ def _interrupt(signum, frame) -> None:
 
 
 def run(args) -> int:
-    from sitl_bridge.fleet.sitl import (
-        SitlError,
-        SitlOptions,
-        ports_in_use,
-        run_processes,
-        start_run,
-    )
+    from sitl_bridge.fleet.sitl.processes import run_processes
+    from sitl_bridge.fleet.sitl.run import SitlError, SitlOptions
+    from sitl_bridge.fleet.sitl.start import ports_in_use, start_run
 
     px4 = args.autopilot == "px4"
     if px4 and args.lockstep:
@@ -185,7 +181,7 @@ def run(args) -> int:
     # imported here, not above: scipy and matplotlib take seconds, and a bad argument or an
     # interrupted run must not wait for them
     from sitl_bridge.fleet.metrics import HEADLINE
-    from sitl_bridge.fleet.sitl_score import score_run
+    from sitl_bridge.fleet.sitl.score import score_run
 
     metrics, status = score_run(run_, compare_with_sim=not args.no_sim)
     keys = (*HEADLINE, "height_band_excess_m", "real_time_factor", "failures")

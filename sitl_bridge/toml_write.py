@@ -1,4 +1,4 @@
-"""A minimal TOML writer for the fleet files a sweep saves (the standard library only reads TOML).
+"""A minimal TOML writer for the fleet files the harness and a sweep save (stdlib only reads TOML).
 
 Covers what fleet files contain: tables, arrays of tables, inline tables inside arrays of tables,
 strings, booleans, integers, floats (``repr`` round-trips exactly, so a replay reads back the

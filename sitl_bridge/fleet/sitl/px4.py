@@ -1,6 +1,6 @@
 """The px4 side of the ``fleet sitl`` harness: refusals, mission time 0, the flight logs.
 
-Kept here so ``sitl_bridge/fleet/sitl.py`` (the harness both autopilots share) stays small.
+Kept apart from ``processes.py`` (the harness both autopilots share).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from sitl_bridge.px4sitl.fleet import mission_zero
 from sitl_bridge.px4sitl.instance import Px4Error, check_fleet, px4_binary
 
 if TYPE_CHECKING:
-    from sitl_bridge.fleet.sitl import SitlOptions, SitlRun
+    from sitl_bridge.fleet.sitl.run import SitlOptions, SitlRun
 
 
 def check_options(config: FleetConfig, options: SitlOptions) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from sitl_bridge.fleet.sitl import SitlRun
+    from sitl_bridge.fleet.sitl.run import SitlRun
 
 
 def tail_lines(path: Path, size: int = 8192) -> list[str]:

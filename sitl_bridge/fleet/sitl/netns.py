@@ -38,7 +38,7 @@ from companion.config import load_fleet_config
 from sitl_bridge.impairment import Impairment, MeshTopology, cleanup_leftovers, find
 
 if TYPE_CHECKING:
-    from sitl_bridge.fleet.sitl import SitlRun
+    from sitl_bridge.fleet.sitl.run import SitlRun
 
 DERIVED_NAME = "fleet.netns.toml"
 KEY_NAME = "mesh.key"
@@ -49,7 +49,7 @@ def netns_up(run: SitlRun) -> MeshTopology:
 
     On any error the topology is already closed when this raises.
     """
-    from sitl_bridge.fleet.sweep.toml import dumps
+    from sitl_bridge.toml_write import dumps
 
     imp: Impairment = run.options.netns  # type: ignore[assignment]
     out = run.options.out

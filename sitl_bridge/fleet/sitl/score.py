@@ -19,14 +19,9 @@ from sitl_bridge.fleet.ground_truth import load_bridge_states, merge_flight_logs
 from sitl_bridge.fleet.metrics import HEADLINE, separation
 from sitl_bridge.fleet.rundir import _fmt, _jsonable, score, write_run
 from sitl_bridge.fleet.sim import RunOptions, simulate
-from sitl_bridge.fleet.sitl import (
-    EXIT_OK,
-    EXIT_PROCESS,
-    EXIT_SAFETY,
-    SitlRun,
-    mission_offset_s,
-)
-from sitl_bridge.px4sitl.harness import flight_logs as _flight_logs
+from sitl_bridge.fleet.sitl.px4 import flight_logs as _flight_logs
+from sitl_bridge.fleet.sitl.run import EXIT_OK, EXIT_PROCESS, EXIT_SAFETY, SitlRun
+from sitl_bridge.fleet.sitl.start import mission_offset_s
 
 COMPARED = (*HEADLINE, "max_gain")
 
@@ -107,7 +102,7 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
             **{k: rest[k] for k in SURVIVOR_KEYS},
         }
     if run.netns is not None:
-        from sitl_bridge.fleet.sitl_netns import mesh_observed
+        from sitl_bridge.fleet.sitl.netns import mesh_observed
 
         mesh = mesh_observed(config.ids, flight_logs, config.mission.duration_s)
         details["impairment"] = {**run.netns, "mesh": mesh}
@@ -121,7 +116,7 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
         with (out / "report.md").open("a") as fh:
             fh.write(_comparison_table(written))
     if run.netns is not None:
-        from sitl_bridge.fleet.sitl_netns import report_section
+        from sitl_bridge.fleet.sitl.netns import report_section
 
         with (out / "report.md").open("a") as fh:
             fh.write(report_section(details["impairment"]))
