@@ -1,0 +1,97 @@
+"""No module over 450 lines and no function over 60 in ``companion``, ``sitl_bridge``, ``tools``.
+
+Measured from the source: a module's lines, a function's from its ``def`` (decorators excluded)
+to its last line. What is still over the limit is listed below by name with its size now; a
+listed entry that has shrunk under the limit, or grown, fails the test, so the lists only
+shrink (issue 10). Each entry says who owns its split.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+FOLDERS = ("companion", "sitl_bridge", "tools")
+MAX_MODULE_LINES = 450
+MAX_FUNCTION_LINES = 60
+
+ALLOWED_MODULES: dict[str, int] = {
+    # split each as a pure move: the lead may still edit it this session (issue 10 item 4)
+    "companion/flight.py": 560,
+    "companion/recorder.py": 460,
+}
+
+# Owners: LAYOUT left at the issue-10 deadline, split next; SPEED the speed helper (issue 11)
+# owns it this session; JIT a numba kernel, to split into jitted helpers with the lockstep
+# states.csv byte-identical.
+ALLOWED_FUNCTIONS: dict[str, int] = {
+    "companion/app.py::run": 83,  # LAYOUT
+    "companion/app.py::_supervise": 61,  # LAYOUT
+    "companion/control/safety/barrier.py::pair_rows": 87,  # SPEED
+    "companion/loop.py::_tick": 74,  # LAYOUT
+    "sitl_bridge/bridge/runner.py::serve": 82,  # LAYOUT
+    "sitl_bridge/fleet/check.py::_describe": 64,  # LAYOUT
+    "sitl_bridge/fleet/compare.py::compare": 61,  # LAYOUT
+    "sitl_bridge/fleet/generator.py::generate": 97,  # LAYOUT
+    "sitl_bridge/fleet/metrics.py::compute_metrics": 70,  # SPEED
+    "sitl_bridge/fleet/record.py::write_csv": 82,  # SPEED
+    "sitl_bridge/fleet/sitl/cli.py::run": 86,  # LAYOUT
+    "sitl_bridge/fleet/sitl/netns.py::mesh_observed": 70,  # LAYOUT
+    "sitl_bridge/fleet/sitl/processes.py::run_processes": 120,  # LAYOUT
+    "sitl_bridge/fleet/sitl/score.py::score_run": 95,  # LAYOUT
+    "sitl_bridge/fleet/sweep/report.py::_report": 74,  # LAYOUT
+    "sitl_bridge/flight_control/position.py::position_velocity_control": 63,  # JIT
+    "sitl_bridge/impairment/benchstats.py::aggregate": 77,  # LAYOUT
+    "sitl_bridge/vehicle/dynamics.py::state_derivative": 66,  # JIT
+    "sitl_bridge/vehicle/kernel.py::fleet_step": 66,  # JIT
+    "sitl_bridge/wind/field.py::__init__": 68,  # LAYOUT
+    "tools/identify_response.py::fly": 65,  # the lead edits it this session
+}
+
+
+def _sources() -> list[Path]:
+    return sorted(p for folder in FOLDERS for p in (ROOT / folder).rglob("*.py"))
+
+
+def _long_functions(path: Path) -> dict[str, int]:
+    tree = ast.parse(path.read_text(), str(path))
+    rel = path.relative_to(ROOT).as_posix()
+    out = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            length = node.end_lineno - node.lineno + 1
+            if length > MAX_FUNCTION_LINES:
+                out[f"{rel}::{node.name}"] = length
+    return out
+
+
+def test_the_measure_sees_what_it_must():
+    """Guards the measure itself on a known file."""
+    assert len(_sources()) > 100
+    here = _long_functions(Path(__file__))
+    assert here == {}
+    sample = ROOT / "tests" / "unit" / "test_imports.py"
+    assert sample.exists() and len(sample.read_text().splitlines()) > 50
+
+
+def test_no_module_over_the_limit():
+    found = {}
+    for path in _sources():
+        n = len(path.read_text().splitlines())
+        if n > MAX_MODULE_LINES:
+            found[path.relative_to(ROOT).as_posix()] = n
+    new = {k: v for k, v in found.items() if k not in ALLOWED_MODULES}
+    assert new == {}, f"modules over {MAX_MODULE_LINES} lines: {new}"
+    changed = {k: (v, found.get(k)) for k, v in ALLOWED_MODULES.items() if found.get(k) != v}
+    assert changed == {}, f"update ALLOWED_MODULES (listed, now): {changed}"
+
+
+def test_no_function_over_the_limit():
+    found = {}
+    for path in _sources():
+        found |= _long_functions(path)
+    new = {k: v for k, v in found.items() if k not in ALLOWED_FUNCTIONS}
+    assert new == {}, f"functions over {MAX_FUNCTION_LINES} lines: {new}"
+    changed = {k: (v, found.get(k)) for k, v in ALLOWED_FUNCTIONS.items() if found.get(k) != v}
+    assert changed == {}, f"update ALLOWED_FUNCTIONS (listed, now): {changed}"
