@@ -33,7 +33,7 @@ def _url(text: str) -> str:
 
 def _check_log_dir(companion) -> None:
     """The recorder's directory exists (or is created now) and is writable, before takeoff."""
-    from companion.recorder import parse_recorder_section
+    from companion.recorder_settings import parse_recorder_section
 
     config, options = companion.config, companion.options
     settings = parse_recorder_section(config)

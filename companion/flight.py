@@ -10,23 +10,27 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from enum import StrEnum
 
-from pymavlink.dialects.v20 import common as mavlink
-
-from companion import frames
 from companion.clock import FleetClock, MissionClock, Pacer
-from companion.link.handshake import same_value
+from companion.fleet_start import FleetStart, StartSequence
+from companion.flight_phase import FlightError, FlightPhase, FrameMismatch, TakeoverRefused
 from companion.link.px4 import Px4Autopilot, Px4Mode
-from companion.link.url import LinkError
 from companion.mesh.packet import HealthFlags
-from companion.settings import COM_OBL_RC_ACT, AutopilotAction, LinkSettings, StartRule
-from companion.start import agreed_us, missing, to_wire
+from companion.preflight import Preflight
+from companion.settings import AutopilotAction, LinkSettings, StartRule
+from companion.start import to_wire
 
 log = logging.getLogger("companion.flight")
+
+__all__ = [
+    "FleetStart",
+    "FlightDirector",
+    "FlightError",
+    "FlightPhase",
+    "FrameMismatch",
+    "TakeoverRefused",
+]
 
 PX4_MODE_OF = {
     AutopilotAction.HOLD: Px4Mode.HOLD,
@@ -34,35 +38,6 @@ PX4_MODE_OF = {
     AutopilotAction.RETURN: Px4Mode.RTL,
     AutopilotAction.POSITION: Px4Mode.POSCTL,
 }
-
-
-@dataclass(frozen=True)
-class FleetStart:
-    """Who takes part in ``start = "fleet"`` and where their announcements are read."""
-
-    index: int = 0
-    """This vehicle's index in the fleet file."""
-    ids: tuple[str, ...] = ("",)
-    """Every vehicle's id, fleet order."""
-    stages: Callable[[], list[tuple[int | None, int | None]]] = lambda: [(None, None)]
-    """Per vehicle (READY, PRIMED) fleet µs heard (MeshNode.stage_times)."""
-
-    @property
-    def others(self) -> list[str]:
-        return [vid for k, vid in enumerate(self.ids) if k != self.index]
-
-
-class FlightPhase(StrEnum):
-    CONNECTING = "connecting"
-    PREFLIGHT = "preflight"
-    WAITING_START = "waiting_start"
-    ARMING = "arming"
-    FLYING = "flying"
-    HOLDING = "holding"
-    LANDING = "landing"
-    AUTOPILOT = "autopilot"
-    """The autopilot left OFFBOARD on its own (failsafe, RC): the companion stops commanding."""
-    DONE = "done"
 
 
 Reply = Callable[[bool, "str | None"], None]
@@ -76,19 +51,7 @@ def _no_reply(ok: bool, error: str | None) -> None:
 _BEFORE_FLIGHT = frozenset({"connecting", "preflight", "waiting_start", "arming"})
 
 
-class FlightError(RuntimeError):
-    """The sequence cannot go on (one line, for the operator)."""
-
-
-class FrameMismatch(FlightError):
-    """The autopilot's home disagrees with the fleet file beyond the tolerance."""
-
-
-class TakeoverRefused(FlightError):
-    """The autopilot is already armed: a (re)started companion must not restart a mission."""
-
-
-class FlightDirector:
+class FlightDirector(Preflight, StartSequence):
     """Runs the sequence against one PX4; ``phase`` is read by the control loop every tick."""
 
     def __init__(
@@ -245,183 +208,6 @@ class FlightDirector:
             if self._pending is not None:
                 self._pending[1](False, "refused: the flight is over")
                 self._pending = None
-
-    async def _preflight(self) -> None:
-        if self.ap.telemetry.armed:
-            raise TakeoverRefused(
-                f"autopilot is armed in {self.ap.telemetry.mode.name}: not taking over a vehicle "
-                "already flying (its own failsafe keeps it); restart once it has landed"
-            )
-        rate = self.settings.stream_rate_hz or self.control_rate_hz
-        for msg_id, hz in (
-            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
-            (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
-            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
-            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
-            (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 1.0),
-        ):
-            result = await self.ap.request_interval(msg_id, hz)
-            if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
-                log.warning("stream %d at %g Hz refused (result %s)", msg_id, hz, result)
-        await self._write_param(
-            "COM_OBL_RC_ACT", COM_OBL_RC_ACT[self.settings.offboard_loss_action]
-        )
-        if self.settings.offboard_loss_timeout_s is not None:
-            await self._write_param("COM_OF_LOSS_T", float(self.settings.offboard_loss_timeout_s))
-        self.setup_done.set()
-        deadline = self.pacer.deadline(self.settings.health_timeout_s)
-        while self.ap.state is None or not self._healthy():
-            if self.pacer.expired(deadline):
-                if self.ap.local_frame is None:
-                    missing = "GPS_GLOBAL_ORIGIN (where its local frame sits)"
-                else:
-                    missing = "local position" if self.ap.state is None else "pre-arm health"
-                raise LinkError(
-                    f"{self.ap.link.url}: no {missing} from the autopilot within "
-                    f"{self.settings.health_timeout_s:g} s"
-                )
-            if self.ap.local_frame is None:
-                missing = (
-                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
-                    if self.ap.telemetry.gps_origin is None
-                    else mavlink.MAVLINK_MSG_ID_HOME_POSITION
-                )
-                await self.ap.command(mavlink.MAV_CMD_REQUEST_MESSAGE, missing, retries=1)
-            await self.pacer.pause()
-        self._check_home()
-
-    def _check_home(self) -> None:
-        """Refuse to fly when the autopilot's home is not where the fleet file puts the vehicle
-        (beyond ``[link] frame_*_tolerance_m``): a wrong origin or a swapped vehicle."""
-        home = self.ap.telemetry.home
-        if self.expected_home is None or home is None:
-            return
-        lla = (home.latitude * 1e-7, home.longitude * 1e-7, home.altitude * 1e-3)
-        horizontal, vertical = frames.home_mismatch(self.ap.fleet_origin, lla, self.expected_home)
-        s = self.settings
-        if horizontal > s.frame_horizontal_tolerance_m or vertical > s.frame_vertical_tolerance_m:
-            raise FrameMismatch(
-                f"autopilot home is {horizontal:.2f} m across and {vertical:.2f} m up/down from "
-                f"where the fleet file puts this vehicle (tolerance "
-                f"{s.frame_horizontal_tolerance_m:g} m / {s.frame_vertical_tolerance_m:g} m, "
-                "[link] frame_*_tolerance_m): check [fleet.origin] and the vehicle's initial"
-            )
-        log.info("autopilot home within %.2f m across, %.2f m up/down", horizontal, vertical)
-
-    async def _write_param(self, name: str, value: float | int) -> None:
-        """Write, and if no echo matched within the deadline, read back before giving up: a
-        loaded PX4 drops echoes, and flying with an unknown failsafe is not an option."""
-        echoed = await self.ap.set_param(name, value)
-        if echoed is not None and same_value(echoed, value):
-            return
-        read = await self.ap.get_param(name)
-        if read is not None and same_value(read, value):
-            log.info("%s = %s confirmed by read-back (echo %s)", name, value, echoed)
-            return
-        raise FlightError(
-            f"autopilot did not take {name} = {value} within "
-            f"{self.settings.param_deadline_s:g} s (echo {echoed}, read back {read}); "
-            "refusing to fly with an unknown offboard-loss failsafe"
-        )
-
-    def _healthy(self) -> bool:
-        status = self.ap.telemetry.sys_status
-        if status is None:
-            return False
-        needed = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        return bool(status.onboard_control_sensors_health & needed) or not (
-            status.onboard_control_sensors_present & needed
-        )
-
-    async def _wait_for_start(self) -> None:
-        rule = self.settings.start
-        lead = self.settings.arm_lead_s
-        if rule is StartRule.FLEET:
-            await self._fleet_start()
-            return
-        if rule is StartRule.AUTOPILOT_CLOCK:
-            # Mission time follows the autopilot's own clock, in real time too: in SITL that is
-            # the simulator's clock, which may run slower than the wall clock on a loaded host
-            # (a wall-clock mapping then ran the mission ahead of the physics: tracking RMS
-            # 0.6 m at a bridge real-time factor of 0.88). States arrive drained, so their
-            # stamps are not late; fleets of independent autopilots use start = "fleet".
-            self.clock.start_at_autopilot_s = self.settings.start_at_s
-        elif rule is StartRule.IMMEDIATE and self.pacer.lockstep:
-            self.clock.start_at_autopilot_s = self.pacer.now() + lead
-        elif rule is StartRule.IMMEDIATE:
-            self.clock.start_at_monotonic = time.monotonic() + lead
-        else:
-            await self._start_request.wait()
-            if self.clock.start_at_unix is None:
-                self.clock.start_at_monotonic = time.monotonic() + lead
-        await self._until(lambda: (self.mission_time() or -1e9) >= -lead)
-
-    async def _fleet_start(self) -> None:
-        """OFFBOARD, READY; arm once the whole fleet is ready; PRIMED; mission time 0 at the
-        latest arming plus ``start_lead_s`` (companion/start.py)."""
-        s = self.settings
-        if not await self.ap.set_mode(Px4Mode.OFFBOARD):
-            raise FlightError(f"autopilot refused OFFBOARD (mode {self.ap.telemetry.mode.name})")
-        self.ready_us = await self._fleet_now_us()
-        log.info("ready: waiting for %s", ", ".join(self.fleet.others) or "nobody")
-        arm_at = await self._agreed(0, s.arm_settle_s, "READY")
-        await self._until(lambda: self._now_us() >= arm_at or self._someone_primed())
-        self._enter(FlightPhase.ARMING)
-        if not await self.ap.arm():
-            texts = "; ".join(self.ap.status_texts[-2:])
-            raise FlightError(f"autopilot refused to arm{': ' + texts if texts else ''}")
-        self.primed_us = self._now_us()
-        start_us = await self._agreed(1, s.start_lead_s, "PRIMED")
-        if self.pacer.lockstep:
-            self.clock.start_at_autopilot_s = self.fleet_clock.boot_s(start_us)
-        else:
-            self.clock.start_at_unix = start_us / 1e6
-        log.info(
-            "fleet start agreed: mission time 0 at fleet time %.6f (%.2f s from now)",
-            start_us / 1e6,
-            (start_us - self._now_us()) / 1e6,
-        )
-
-    async def _fleet_now_us(self) -> int:
-        """Fleet time now, once it is known (lockstep: after the first SYSTEM_TIME)."""
-        deadline = self.pacer.deadline(self.settings.health_timeout_s)
-        while not self.fleet_clock.ready:
-            self.fleet_clock.learn(self.ap.telemetry.system_time)
-            if self.fleet_clock.ready:
-                break
-            if self.pacer.expired(deadline):
-                raise LinkError(f"{self.ap.link.url}: no SYSTEM_TIME from the autopilot")
-            await self.pacer.pause()
-        return self._now_us()
-
-    def _now_us(self) -> int:
-        state = self.ap.state
-        return self.fleet_clock.now_us(0 if state is None else state.time_boot_ms)
-
-    def _someone_primed(self) -> bool:
-        return any(primed is not None for _, primed in self.fleet.stages())
-
-    async def _agreed(self, column: int, lead_s: float, what: str) -> int:
-        """Wait until every vehicle's ``what`` time is known; the agreed instant (fleet µs)."""
-        deadline = self.pacer.deadline(self.settings.fleet_ready_timeout_s)
-        while True:
-            rows = self.fleet.stages()
-            own = self.ready_us if column == 0 else self.primed_us
-            times = [own if k == self.fleet.index else row[column] for k, row in enumerate(rows)]
-            if column == 0:  # PRIMED implies READY: a vehicle already armed was ready
-                times = [
-                    t if t is not None or row[1] is None else row[1]
-                    for t, row in zip(times, rows, strict=True)
-                ]
-            agreed = agreed_us(times, lead_s)
-            if agreed is not None:
-                return agreed
-            if self.pacer.expired(deadline):
-                raise FlightError(
-                    f"fleet not {what} within {self.settings.fleet_ready_timeout_s:g} s: "
-                    f"not heard from {', '.join(missing(times, self.fleet.ids))}"
-                )
-            await self.pacer.pause()
 
     async def _offboard_and_arm(self) -> None:
         if self.ap.telemetry.armed and self.ap.telemetry.mode is Px4Mode.OFFBOARD:

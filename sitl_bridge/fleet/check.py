@@ -27,7 +27,7 @@ def check_config(config: FleetConfig) -> tuple[SimulationConfig, list[str]]:
         raise ConfigError("controller.limits.max_acc_down_m_s2: must stay below g")
     from companion.bus import parse_mqtt_section
     from companion.mesh.settings import parse_mesh_section
-    from companion.recorder import parse_recorder_section
+    from companion.recorder_settings import parse_recorder_section
     from companion.safety_settings import parse_safety_section
     from companion.settings import parse_link_section
     from sitl_bridge.fleet.sweep.config import parse_sweep_section

@@ -15,6 +15,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("companion", "sitl_bridge")
 
+
 def _modules() -> dict[str, tuple[Path, bool]]:
     out = {}
     for package in PACKAGES:

@@ -16,11 +16,7 @@ FOLDERS = ("companion", "sitl_bridge", "tools")
 MAX_MODULE_LINES = 450
 MAX_FUNCTION_LINES = 60
 
-ALLOWED_MODULES: dict[str, int] = {
-    # split each as a pure move: the lead may still edit it this session (issue 10 item 4)
-    "companion/flight.py": 560,
-    "companion/recorder.py": 460,
-}
+ALLOWED_MODULES: dict[str, int] = {}
 
 # Owners: LAYOUT left at the issue-10 deadline, split next; SPEED the speed helper (issue 11)
 # owns it this session; JIT a numba kernel, to split into jitted helpers with the lockstep
