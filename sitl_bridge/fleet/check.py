@@ -64,29 +64,7 @@ def _describe(config, sim, graph, mission) -> list[str]:
             f"{v.mesh_address[1]}"
         )
     out += ["", "adjacency (row receives from column):", graph.describe(), ""]
-    w = graph.containment_weights + 0.0  # no "-0.000" in the table
-    fids = [graph.ids[i] for i in graph.follower_index]
-    lids = [graph.ids[i] for i in graph.leader_index]
-    if len(fids):
-        out.append("containment weights W = -L_N^-1 L_M (rows: followers, sum 1):")
-        out.append("        " + " ".join(f"{x:>7}" for x in lids))
-        for fid, row in zip(fids, w, strict=True):
-            out.append(f"  {fid:<5} " + " ".join(f"{x:7.3f}" for x in row))
-        for formation in config.mission.formations:
-            offsets = np.array([formation.offsets[lid] for lid in lids])[:, :3]
-            targets = w @ offsets
-            out.append("")
-            out.append(
-                f"followers' containment points in formation {formation.name!r} "
-                "(relative to the virtual leader):"
-            )
-            for fid, p in zip(fids, targets, strict=True):
-                out.append(f"  {fid:<5} [{p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}] m")
-            pts = np.vstack([targets, offsets])
-            names = [*fids, *lids]
-            d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
-            i, j = np.unravel_index(np.argmin(d), d.shape)
-            out.append(f"  closest pair: {names[i]}-{names[j]} {d[i, j]:.3f} m")
+    out += _containment(config, graph)
     out += ["", f"mission {mission.duration_s:g} s:"]
     for seg in config.mission.segments:
         out.append(f"  t = {seg.start_s:>6g} s  {type(seg).__name__.lower()}")
@@ -106,4 +84,34 @@ def _describe(config, sim, graph, mission) -> list[str]:
         f"sim: plant {sim.sim.plant.value}, physics {sim.sim.physics_hz:g} Hz, "
         f"record {sim.sim.record_hz:g} Hz"
     )
+    return out
+
+
+def _containment(config, graph) -> list[str]:
+    """The containment weights and, per formation, each follower's point and the closest pair."""
+    out: list[str] = []
+    w = graph.containment_weights + 0.0  # no "-0.000" in the table
+    fids = [graph.ids[i] for i in graph.follower_index]
+    lids = [graph.ids[i] for i in graph.leader_index]
+    if not len(fids):
+        return out
+    out.append("containment weights W = -L_N^-1 L_M (rows: followers, sum 1):")
+    out.append("        " + " ".join(f"{x:>7}" for x in lids))
+    for fid, row in zip(fids, w, strict=True):
+        out.append(f"  {fid:<5} " + " ".join(f"{x:7.3f}" for x in row))
+    for formation in config.mission.formations:
+        offsets = np.array([formation.offsets[lid] for lid in lids])[:, :3]
+        targets = w @ offsets
+        out.append("")
+        out.append(
+            f"followers' containment points in formation {formation.name!r} "
+            "(relative to the virtual leader):"
+        )
+        for fid, p in zip(fids, targets, strict=True):
+            out.append(f"  {fid:<5} [{p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}] m")
+        pts = np.vstack([targets, offsets])
+        names = [*fids, *lids]
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        out.append(f"  closest pair: {names[i]}-{names[j]} {d[i, j]:.3f} m")
     return out

@@ -43,29 +43,7 @@ def compare(
     config: FleetConfig, sim: SimulationConfig, out: Path, duration_s: float | None = None
 ) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    arms: dict[str, tuple[FleetConfig, RunOptions]] = {
-        "pid": (config, RunOptions(controller=ControllerKind.PID, duration_s=duration_s)),
-        "asmc": (config, RunOptions(controller=ControllerKind.ASMC, duration_s=duration_s)),
-        "sgasmc": (config, RunOptions(controller=ControllerKind.SGASMC, duration_s=duration_s)),
-    }
-    other_ff = (
-        NeighbourFeedforward.IGNORE
-        if config.controller.neighbour_feedforward is NeighbourFeedforward.BROADCAST
-        else NeighbourFeedforward.BROADCAST
-    )
-    variants = {
-        "sgasmc_plain_containment": (
-            config,
-            RunOptions(controller=ControllerKind.SGASMC, collision_avoidance=False),
-        ),
-        f"sgasmc_feedforward_{other_ff.value}": (
-            dataclasses.replace(
-                config,
-                controller=dataclasses.replace(config.controller, neighbour_feedforward=other_ff),
-            ),
-            RunOptions(controller=ControllerKind.SGASMC),
-        ),
-    }
+    arms, variants = _arms(config, duration_s)
     result: dict = {}
     series = {}
     for name, (cfg, opts) in {**arms, **variants}.items():
@@ -100,6 +78,37 @@ def compare(
         (out / "comparison.json").write_text(json.dumps(_jsonable(result), indent=2) + "\n")
     (out / "report.md").write_text(_report(result, wind_start))
     return result
+
+
+def _arms(
+    config: FleetConfig, duration_s: float | None
+) -> tuple[dict[str, tuple[FleetConfig, RunOptions]], dict[str, tuple[FleetConfig, RunOptions]]]:
+    """The three laws, and the two SGASMC design variants (plain containment, the other
+    neighbour feed-forward)."""
+    arms: dict[str, tuple[FleetConfig, RunOptions]] = {
+        "pid": (config, RunOptions(controller=ControllerKind.PID, duration_s=duration_s)),
+        "asmc": (config, RunOptions(controller=ControllerKind.ASMC, duration_s=duration_s)),
+        "sgasmc": (config, RunOptions(controller=ControllerKind.SGASMC, duration_s=duration_s)),
+    }
+    other_ff = (
+        NeighbourFeedforward.IGNORE
+        if config.controller.neighbour_feedforward is NeighbourFeedforward.BROADCAST
+        else NeighbourFeedforward.BROADCAST
+    )
+    variants = {
+        "sgasmc_plain_containment": (
+            config,
+            RunOptions(controller=ControllerKind.SGASMC, collision_avoidance=False),
+        ),
+        f"sgasmc_feedforward_{other_ff.value}": (
+            dataclasses.replace(
+                config,
+                controller=dataclasses.replace(config.controller, neighbour_feedforward=other_ff),
+            ),
+            RunOptions(controller=ControllerKind.SGASMC),
+        ),
+    }
+    return arms, variants
 
 
 def _report(result: dict, wind_start: float | None) -> str:

@@ -46,37 +46,14 @@ def aggregate(
     measure_s = float(config["seconds"]) - float(config["warmup_s"])
     p = float(config["loss_pct"]) / 100.0
     sigma = math.sqrt(p * (1.0 - p) / copies) if copies else math.nan
-    mesh_drops: dict[str, int] = {}
-    for w in workers:
-        for reason, count in w["dropped"].items():
-            mesh_drops[reason] = mesh_drops.get(reason, 0) + count
-    nft_loss = sum(v["nft"].get("loss", 0) for v in links.values())
-    fanout = n - 1 if config.get("multicast") else 1  # a multicast datagram feeds n - 1
-    tbf_drop = sum(v["tbf"].get("dropped", 0) for v in links.values()) * fanout
-    drops = {
-        "nft_loss": nft_loss,
-        "tbf_tail_drop": tbf_drop,
-        "udp_rcvbuf": sum(v.get("udp", {}).get("RcvbufErrors", 0) for v in links.values()),
-        "send_buffer_full": sum(w["send_dropped"] for w in workers),
-        "send_errors": sum(w["send_errors"] for w in workers),
-        **{f"mesh_{k}": v for k, v in sorted(mesh_drops.items())},
-    }
-    missing = copies - received
-    drops["unexplained"] = missing - sum(v for k, v in drops.items() if k != "send_errors")
+    drops = _drops(config, workers, links, copies - received)
     pps = sum(w["received_measured"] for w in workers) / measure_s
     cpu = [w["cpu_s"] / measure_s for w in workers]
     return {
         "config": dict(config),
         "machine": machine(),
         "load_avg_1min": os.getloadavg()[0],
-        "latency_ms": {
-            "count": int(lat.size),
-            "min": float(lat.min()) if lat.size else math.nan,
-            "p50": _pct(lat, 50),
-            "p99": _pct(lat, 99),
-            "max": float(lat.max()) if lat.size else math.nan,
-            "mean": float(lat.mean()) if lat.size else math.nan,
-        },
+        "latency_ms": _latency(lat),
         "loss": {
             "configured": p,
             "measured": 1.0 - received / copies if copies else math.nan,
@@ -96,17 +73,56 @@ def aggregate(
         "cpu_per_process": {"mean": float(np.mean(cpu)), "max": float(np.max(cpu))},
         "rss_mb_max": max(w["rss_kb"] for w in workers) / 1024.0,
         "links": {k: dict(v) for k, v in links.items()},
-        "vehicles": {
-            w["vehicle"]: {
-                "received": sum(p["received"] for p in w["peers"]),
-                "sequence_span": sum(p["expected"] for p in w["peers"]),
-                "silent_peers": [p["vehicle"] for p in w["peers"] if p["received"] == 0],
-                "p50_ms": _pct(np.asarray(w["latency_ms"], dtype=float), 50),
-                "late_ticks": w["late_ticks"],
-            }
-            for w in workers
-        },
+        "vehicles": {w["vehicle"]: _vehicle(w) for w in workers},
     }
+
+
+def _latency(lat: np.ndarray) -> dict[str, float]:
+    return {
+        "count": int(lat.size),
+        "min": float(lat.min()) if lat.size else math.nan,
+        "p50": _pct(lat, 50),
+        "p99": _pct(lat, 99),
+        "max": float(lat.max()) if lat.size else math.nan,
+        "mean": float(lat.mean()) if lat.size else math.nan,
+    }
+
+
+def _vehicle(w: Mapping[str, Any]) -> dict[str, Any]:
+    return {
+        "received": sum(p["received"] for p in w["peers"]),
+        "sequence_span": sum(p["expected"] for p in w["peers"]),
+        "silent_peers": [p["vehicle"] for p in w["peers"] if p["received"] == 0],
+        "p50_ms": _pct(np.asarray(w["latency_ms"], dtype=float), 50),
+        "late_ticks": w["late_ticks"],
+    }
+
+
+def _drops(
+    config: Mapping[str, Any],
+    workers: Sequence[Mapping[str, Any]],
+    links: Mapping[str, Mapping[str, Mapping[str, int]]],
+    missing: int,
+) -> dict[str, int]:
+    """Where the ``missing`` copies went, by mechanism; what none explains is ``unexplained``."""
+    n = len(workers)
+    mesh_drops: dict[str, int] = {}
+    for w in workers:
+        for reason, count in w["dropped"].items():
+            mesh_drops[reason] = mesh_drops.get(reason, 0) + count
+    nft_loss = sum(v["nft"].get("loss", 0) for v in links.values())
+    fanout = n - 1 if config.get("multicast") else 1  # a multicast datagram feeds n - 1
+    tbf_drop = sum(v["tbf"].get("dropped", 0) for v in links.values()) * fanout
+    drops = {
+        "nft_loss": nft_loss,
+        "tbf_tail_drop": tbf_drop,
+        "udp_rcvbuf": sum(v.get("udp", {}).get("RcvbufErrors", 0) for v in links.values()),
+        "send_buffer_full": sum(w["send_dropped"] for w in workers),
+        "send_errors": sum(w["send_errors"] for w in workers),
+        **{f"mesh_{k}": v for k, v in sorted(mesh_drops.items())},
+    }
+    drops["unexplained"] = missing - sum(v for k, v in drops.items() if k != "send_errors")
+    return drops
 
 
 def describe_config(c: Mapping[str, Any]) -> str:

@@ -34,7 +34,16 @@ def write_outputs(out: Path, summary: dict, safety_m: float) -> list[Path]:
 
 def _report(summary: dict, safety_m: float, figures: list[Path]) -> str:
     d, s, arms = summary["draws"], summary["sweep"], summary["arms"]
-    lines = [
+    lines = _intro(d, s, safety_m) + _arm_rows(arms) + _cost_rows(summary)
+    lines += _closing(s, arms)
+    for fig in figures:
+        lines += [f"![{fig.stem}]({fig.name})", ""]
+    return "\n".join(lines)
+
+
+def _intro(d: dict, s: dict, safety_m: float) -> list[str]:
+    """Title, what was drawn, and the arms table's header."""
+    return [
         "# Monte Carlo sweep: separation with and without the safety filter",
         "",
         f"`{s['config']}`, {d['count']} draws x 3 arms, {d['duration_s']:g} s each, "
@@ -60,6 +69,10 @@ def _report(summary: dict, safety_m: float, figures: list[Path]) -> str:
         "converge median [s] (never) | interventions mean | fallback runs |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+
+
+def _arm_rows(arms: dict) -> list[str]:
+    lines = []
     for name, a in arms.items():
         sep, ce, te, iae, ct = (
             a["min_separation_m"],
@@ -76,6 +89,11 @@ def _report(summary: dict, safety_m: float, figures: list[Path]) -> str:
             f"{_fmt(te['mean'])} | {_fmt(iae['mean'])} | {_fmt(ct['p50'])} ({ct['never']}) | "
             f"{_pct(a['safety_intervention_fraction']['mean'])} | {a['safety_fallback_runs']} |"
         )
+    return lines
+
+
+def _cost_rows(summary: dict) -> list[str]:
+    lines: list[str] = []
     cost = summary["filter_cost_vs_expanded"]
     lines += [
         "",
@@ -91,6 +109,11 @@ def _report(summary: dict, safety_m: float, figures: list[Path]) -> str:
             f"| {key} | {_fmt(c['mean'])} | {_fmt(c['p50'])} | {_fmt(c['p95'])} | "
             f"{_pct(c['relative_mean'])} |"
         )
+    return lines
+
+
+def _closing(s: dict, arms: dict) -> list[str]:
+    lines: list[str] = []
     errors = sum(a["errors"] for a in arms.values())
     lines += [
         "",
@@ -103,9 +126,7 @@ def _report(summary: dict, safety_m: float, figures: list[Path]) -> str:
         f"{s.get('machine')}.",
         "",
     ]
-    for fig in figures:
-        lines += [f"![{fig.stem}]({fig.name})", ""]
-    return "\n".join(lines)
+    return lines
 
 
 def _pct(x) -> str:
