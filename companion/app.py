@@ -30,7 +30,6 @@ from companion.config import (
     load_fleet_config,
 )
 from companion.control.formation_containment import FormationContainmentController
-from companion.control.safety import SafetyFilter
 from companion.flight import (
     FleetStart,
     FlightDirector,
@@ -39,7 +38,6 @@ from companion.flight import (
     FrameMismatch,
     TakeoverRefused,
 )
-from companion.frames import LocalFrame
 from companion.health import HEALTH_COLUMNS, LoopHealth, health_telemetry
 from companion.link.connection import MavlinkConnection
 from companion.link.handshake import schedules
@@ -54,8 +52,14 @@ from companion.safety_settings import parse_safety_section
 from companion.settings import (
     AutopilotAction,
     LinkSettings,
-    LocalFrameRule,
     parse_link_section,
+)
+from companion.wiring import (
+    all_loopback,
+    expected_home,
+    known_local_frame,
+    latency_samples,
+    safety_filter,
 )
 
 log = logging.getLogger("companion")
@@ -118,40 +122,16 @@ class Companion:
                     link_timeout_s=self.settings.link_timeout_s,
                 )
             )
-            ap = Px4Autopilot(
-                link,
-                target_system=system_id,
-                fleet_origin=config.fleet.origin,
-                local_frame=_known_local_frame(self.settings, vehicle),
-            )
-            ap.pacer = Pacer(lockstep=options.lockstep)
-            ap.backoff, ap.param_backoff = schedules(
-                self.settings.handshake_deadline_s,
-                self.settings.handshake_first_wait_s,
-                self.settings.handshake_max_wait_s,
-                self.settings.param_deadline_s,
-            )
+            ap = self._autopilot(link, vehicle)
             director = FlightDirector(
                 ap,
                 self.settings,
                 clock,
                 mission.duration_s,
                 config.controller.rate_hz,
-                expected_home=_expected_home(self.settings, vehicle),
+                expected_home=expected_home(self.settings, vehicle),
             )
-            director.fleet = FleetStart(vehicle.index, tuple(config.ids))
-            mesh = None
-            if len(config.vehicles) > 1:
-                mesh = await stack.enter_async_context(
-                    MeshNode(
-                        config,
-                        vehicle.id,
-                        clock=director.mesh_time,
-                        settings=self.mesh_settings,
-                        latency_samples=_latency_samples(config, self.mesh_settings),
-                    )
-                )
-                director.fleet = FleetStart(vehicle.index, tuple(config.ids), mesh.stage_times)
+            mesh = await self._mesh(stack, vehicle, director)
             policy = None
             if mesh is not None and vehicle.role is Role.FOLLOWER:
                 policy = DegradationPolicy.for_vehicle(config, vehicle.id, self.mesh_settings)
@@ -167,7 +147,7 @@ class Companion:
                 mesh=mesh,
                 policy=policy,
                 recorder=recorder,
-                safety=_safety_filter(config),
+                safety=safety_filter(config),
                 health=LoopHealth.for_fleet(config),
             )
             mqtt = parse_mqtt_section(config)
@@ -182,6 +162,44 @@ class Companion:
             if mesh is not None and recorder is not None:
                 write_mesh_stats(mesh, recorder)
             return result
+
+    def _autopilot(self, link: MavlinkConnection, vehicle) -> Px4Autopilot:
+        """PX4 on ``link``, with the companion's pacer and the [link] handshake schedules."""
+        ap = Px4Autopilot(
+            link,
+            target_system=vehicle.index + 1,
+            fleet_origin=self.config.fleet.origin,
+            local_frame=known_local_frame(self.settings, vehicle),
+        )
+        ap.pacer = Pacer(lockstep=self.options.lockstep)
+        ap.backoff, ap.param_backoff = schedules(
+            self.settings.handshake_deadline_s,
+            self.settings.handshake_first_wait_s,
+            self.settings.handshake_max_wait_s,
+            self.settings.param_deadline_s,
+        )
+        return ap
+
+    async def _mesh(
+        self, stack: contextlib.AsyncExitStack, vehicle, director: FlightDirector
+    ) -> MeshNode | None:
+        """The mesh node of a fleet of more than one (None alone); the director reads the
+        start agreement's announcements from it."""
+        config = self.config
+        director.fleet = FleetStart(vehicle.index, tuple(config.ids))
+        if len(config.vehicles) <= 1:
+            return None
+        mesh = await stack.enter_async_context(
+            MeshNode(
+                config,
+                vehicle.id,
+                clock=director.mesh_time,
+                settings=self.mesh_settings,
+                latency_samples=latency_samples(config, self.mesh_settings),
+            )
+        )
+        director.fleet = FleetStart(vehicle.index, tuple(config.ids), mesh.stage_times)
+        return mesh
 
     def _recorder(self, stack: contextlib.AsyncExitStack) -> FlightRecorder | None:
         section = self.config.subsystem_tables.get("recorder")
@@ -221,18 +239,7 @@ class Companion:
                 flight = tg.create_task(director.run())
                 stopped = tg.create_task(stop.wait())
                 await asyncio.wait({flight, stopped}, return_when=asyncio.FIRST_COMPLETED)
-                if stopped.done() and not flight.done():
-                    log.warning(
-                        "signal received: handing the vehicle to %s",
-                        self.settings.on_shutdown.value,
-                    )
-                    flight.cancel()
-                    with contextlib.suppress(Exception):
-                        async with asyncio.timeout(5.0):  # not wait_for (3.11, see px4._next)
-                            await director.shutdown()
-                    result = EXIT_INTERRUPTED
-                elif flight.done() and not flight.cancelled() and flight.exception() is None:
-                    result = EXIT_OK if flight.result() is FlightPhase.DONE else EXIT_FLIGHT
+                result = await self._ended(flight, stopped, result)
                 for task in (*helpers, stopped):
                     task.cancel()
         except* TakeoverRefused as group:
@@ -257,6 +264,21 @@ class Companion:
             )
         if self.mesh is not None:
             self._mesh_summary()
+        return result
+
+    async def _ended(self, flight: asyncio.Task, stopped: asyncio.Task, result: int) -> int:
+        """The exit code once the flight ended or a signal came (then PX4 gets the vehicle)."""
+        if stopped.done() and not flight.done():
+            log.warning(
+                "signal received: handing the vehicle to %s", self.settings.on_shutdown.value
+            )
+            flight.cancel()
+            with contextlib.suppress(Exception):
+                async with asyncio.timeout(5.0):  # not wait_for (3.11, see px4._next)
+                    await self.director.shutdown()
+            return EXIT_INTERRUPTED
+        if flight.done() and not flight.cancelled() and flight.exception() is None:
+            return EXIT_OK if flight.result() is FlightPhase.DONE else EXIT_FLIGHT
         return result
 
     def _mesh_summary(self) -> None:
@@ -384,34 +406,6 @@ SAFETY_COLUMNS = ("safety_intervened", "safety_correction", "safety_fallback", *
 """Recorder columns written from the safety filter's verdict each step."""
 
 
-def _latency_samples(config: FleetConfig, mesh: MeshSettings) -> int:
-    """Room for every accepted packet's latency over the mission (plus a minute), capped."""
-    per_s = mesh.rate_hz * (len(config.vehicles) - 1)
-    return int(min(2_000_000, max(8192, per_s * (config.mission.duration_s + 60.0))))
-
-
-def _safety_filter(config: FleetConfig) -> SafetyFilter | None:
-    settings = parse_safety_section(config)
-    if not settings.enabled or len(config.vehicles) < 2:
-        return None
-    return SafetyFilter(settings, config.controller.limits, config.fleet.safety_distance_m)
-
-
-def _known_local_frame(settings: LinkSettings, vehicle) -> LocalFrame | None:
-    if settings.local_frame is LocalFrameRule.SHARED:
-        return LocalFrame()
-    if settings.local_frame is LocalFrameRule.INITIAL:
-        return LocalFrame(tuple(vehicle.initial[:3]))
-    return None  # learnt from GPS_GLOBAL_ORIGIN and HOME_POSITION
-
-
-def _expected_home(settings: LinkSettings, vehicle) -> tuple[float, float, float] | None:
-    """Where the vehicle's home must be (GNSS frames only: the others take it as given)."""
-    if settings.local_frame is not LocalFrameRule.GPS_ORIGIN:
-        return None
-    return (float(vehicle.initial[0]), float(vehicle.initial[1]), 0.0)
-
-
 async def _heartbeats(ap: Px4Autopilot) -> None:
     while True:
         ap.heartbeat()
@@ -424,7 +418,7 @@ def build_companion(options: CompanionOptions) -> Companion:
     vehicle = config.vehicle(options.vehicle)
     parse_link_url(options.mavlink or vehicle.mavlink_url)
     mesh_settings = parse_mesh_section(config)
-    if mesh_settings.key_is_default and len(config.vehicles) > 1 and not _all_loopback(config):
+    if mesh_settings.key_is_default and len(config.vehicles) > 1 and not all_loopback(config):
         raise ConfigError(
             "mesh: no [mesh] key or key_file: the built-in development key is "
             "only allowed when every mesh address is on loopback (SITL)"
@@ -433,10 +427,3 @@ def build_companion(options: CompanionOptions) -> Companion:
     parse_recorder_section(config)
     parse_safety_section(config)
     return Companion(config, parse_link_section(config), mesh_settings, options)
-
-
-def _all_loopback(config: FleetConfig) -> bool:
-    return all(
-        v.mesh_address[0].startswith("127.") or v.mesh_address[0] == "localhost"
-        for v in config.vehicles
-    )

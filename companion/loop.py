@@ -195,24 +195,7 @@ class ControlLoop:
         latency = time.monotonic() - own.received_monotonic
 
         self._state.acceleration[self.index] = command
-        if self.mesh is not None and stage is not None:  # start = "fleet", before t = 0
-            flags = self._flags(phase, decision) | stage[0]
-            state = VehicleState(
-                stage[1], own.position, own.velocity, own.yaw, own.yaw_rate, flags=flags
-            )
-            self.mesh.announce(state, own.time_boot_ms / 1000.0)
-        elif self.mesh is not None and t is not None:
-            self.mesh.send(
-                VehicleState(
-                    t,
-                    own.position,
-                    own.velocity,
-                    own.yaw,
-                    own.yaw_rate,
-                    tuple(command),
-                    self._flags(phase, decision, healthy),
-                )
-            )
+        self._broadcast(t, own, stage, phase, decision, healthy, command)
         step = LoopStep(
             t if t is not None else float("nan"),
             own.time_boot_ms,
@@ -234,6 +217,28 @@ class ControlLoop:
         if self.recorder is not None:
             self._record(step)
         self.stats.compute_s.append(time.monotonic() - started)
+
+    def _broadcast(self, t, own: OwnState, stage, phase, decision, healthy, command) -> None:
+        """The own state to the mesh: a start announcement before t = 0 (``start = "fleet"``),
+        then the state and the command sent, every tick."""
+        if self.mesh is not None and stage is not None:  # start = "fleet", before t = 0
+            flags = self._flags(phase, decision) | stage[0]
+            state = VehicleState(
+                stage[1], own.position, own.velocity, own.yaw, own.yaw_rate, flags=flags
+            )
+            self.mesh.announce(state, own.time_boot_ms / 1000.0)
+        elif self.mesh is not None and t is not None:
+            self.mesh.send(
+                VehicleState(
+                    t,
+                    own.position,
+                    own.velocity,
+                    own.yaw,
+                    own.yaw_rate,
+                    tuple(command),
+                    self._flags(phase, decision, healthy),
+                )
+            )
 
     def _gather(self, own: OwnState) -> None:
         """Fleet state: neighbours from the mesh, own row from the autopilot."""

@@ -103,14 +103,7 @@ async def _open_links(bridge: Bridge, spec: RunSpec) -> list[DrainingEndpoint]:
 
 async def serve(spec: RunSpec, ready=None) -> dict:
     """Run until a signal (or the duration); returns the final stats."""
-    truth = None
-    if spec.out is not None:
-        try:
-            spec.out.mkdir(parents=True, exist_ok=True)
-            every = round(1e6 / spec.sim.sim.record_hz)
-            truth = TruthWriter(spec.out / "states.csv", every)
-        except OSError as exc:
-            raise StartError(f"cannot write to {spec.out} ({exc.strerror or exc})") from None
+    truth = _truth_writer(spec)
     bridge = Bridge(spec.config, spec.sim, spec.served, spec.clock, truth)
     transports = []
     stop = asyncio.Event()
@@ -144,20 +137,8 @@ async def serve(spec: RunSpec, ready=None) -> dict:
                 out["lockstep"] = gate.stats()
             return out
 
-        async def housekeeping() -> None:
-            while True:
-                await asyncio.sleep(STATS_EVERY_S)
-                for v in bridge.vehicles:
-                    for link in v.links:
-                        link.expire_peers()
-                if spec.out is not None:
-                    wall = time.monotonic() - started
-                    _write_json(
-                        spec.out / "bridge_stats.json", _stats(bridge, spec, wall, cpu0, extra())
-                    )
-
         async with asyncio.TaskGroup() as tasks:
-            keeper = tasks.create_task(housekeeping())
+            keeper = tasks.create_task(_housekeeping(bridge, spec, started, cpu0, extra))
             if gate is not None:
                 await run_lockstep(bridge, gate, stop, until)
             else:
@@ -170,8 +151,36 @@ async def serve(spec: RunSpec, ready=None) -> dict:
             t.close()
         if truth is not None:
             truth.close()
-    wall = time.monotonic() - started
-    stats = _stats(bridge, spec, wall, cpu0, extra())
+    return _final_stats(bridge, spec, time.monotonic() - started, cpu0, extra())
+
+
+def _truth_writer(spec: RunSpec) -> TruthWriter | None:
+    """The ground-truth writer of ``--out`` (None without); a StartError if it cannot write."""
+    if spec.out is None:
+        return None
+    try:
+        spec.out.mkdir(parents=True, exist_ok=True)
+        every = round(1e6 / spec.sim.sim.record_hz)
+        return TruthWriter(spec.out / "states.csv", every)
+    except OSError as exc:
+        raise StartError(f"cannot write to {spec.out} ({exc.strerror or exc})") from None
+
+
+async def _housekeeping(bridge: Bridge, spec: RunSpec, started: float, cpu0: float, extra) -> None:
+    """Forget silent link peers and refresh ``bridge_stats.json`` every ``STATS_EVERY_S``."""
+    while True:
+        await asyncio.sleep(STATS_EVERY_S)
+        for v in bridge.vehicles:
+            for link in v.links:
+                link.expire_peers()
+        if spec.out is not None:
+            wall = time.monotonic() - started
+            _write_json(spec.out / "bridge_stats.json", _stats(bridge, spec, wall, cpu0, extra()))
+
+
+def _final_stats(bridge: Bridge, spec: RunSpec, wall: float, cpu0: float, extra: dict) -> dict:
+    """The last ``bridge_stats.json`` and the one-line exit summary on stderr."""
+    stats = _stats(bridge, spec, wall, cpu0, extra)
     if spec.out is not None:
         _write_json(spec.out / "bridge_stats.json", stats)
     problems = {k: v["problems"] for k, v in stats["vehicles"].items() if v["problems"]}

@@ -31,6 +31,23 @@ MAX_GRID_POINTS = 20_000_000
 """Cap on grid points over all channels and vehicles (≈ 0.5 GB at 3 doubles each)."""
 
 
+def _grid_step(turbulence: TurbulenceParameters, grid_step_m: float | None) -> float:
+    """The grid step: L_min/40 unless given, and never coarser than L_min/4."""
+    shortest = min(turbulence.lengths)
+    if grid_step_m is None:
+        grid_step_m = shortest / 40.0
+    step = _finite("grid_step_m", grid_step_m, low=0.0, strict=True)
+    if step > shortest / 4.0:
+        raise ValueError(f"grid_step_m must be <= L_min/4 = {shortest / 4.0:.4g} m, got {step}")
+    return step
+
+
+def _toward(mean_from_deg: float) -> np.ndarray:
+    """Unit ENU vector the wind blows toward, from the direction it comes from (deg)."""
+    theta = math.radians(mean_from_deg)
+    return np.array([-math.sin(theta), -math.cos(theta), 0.0])
+
+
 @runtime_checkable
 class WindField(Protocol):
     def sample(self, t: float, positions: FloatArray, velocities: FloatArray) -> FloatArray:
@@ -104,16 +121,9 @@ class VonKarmanWind:
         self.seed = _integer("seed", seed, 0)
         self.duration_s = _finite("duration_s", duration_s, low=self.start_s, strict=True)
         self.extent_m = _finite("extent_m", extent_m, low=0.0, strict=True)
-        shortest = min(turbulence.lengths)
-        if grid_step_m is None:
-            grid_step_m = shortest / 40.0
-        step = _finite("grid_step_m", grid_step_m, low=0.0, strict=True)
-        if step > shortest / 4.0:
-            raise ValueError(f"grid_step_m must be <= L_min/4 = {shortest / 4.0:.4g} m, got {step}")
-        self.grid_step_m = step
+        self.grid_step_m = step = _grid_step(turbulence, grid_step_m)
 
-        theta = math.radians(self.mean_from_deg)
-        toward = np.array([-math.sin(theta), -math.cos(theta), 0.0])
+        toward = _toward(self.mean_from_deg)
         lateral = np.array([-toward[1], toward[0], 0.0])  # up × toward
         self.axes: FloatArray = np.array([toward, lateral, [0.0, 0.0, 1.0]])
         """Rows: unit vectors of u (toward which the wind blows), v and w, in ENU."""
@@ -123,8 +133,7 @@ class VonKarmanWind:
         self.mean_velocity.flags.writeable = False
 
         advection = self.mean_speed_m_s * (self.duration_s - self.start_s)
-        span = advection + 2.0 * self.extent_m
-        self.grid_points = math.ceil(span / step) + 1
+        self.grid_points = math.ceil((advection + 2.0 * self.extent_m) / step) + 1
         """Grid points per channel (per vehicle when not shared)."""
         fields = 1 if shared else self.n_vehicles
         if 3 * fields * self.grid_points > MAX_GRID_POINTS:

@@ -22,21 +22,12 @@ ALLOWED_MODULES: dict[str, int] = {}
 # owns it this session; JIT a numba kernel, to split into jitted helpers with the lockstep
 # states.csv byte-identical.
 ALLOWED_FUNCTIONS: dict[str, int] = {
-    "companion/app.py::run": 83,  # LAYOUT
-    "companion/app.py::_supervise": 61,  # LAYOUT
     "companion/control/safety/barrier.py::pair_rows": 87,  # SPEED
-    "companion/loop.py::_tick": 74,  # LAYOUT
-    "sitl_bridge/bridge/runner.py::serve": 82,  # LAYOUT
     "sitl_bridge/fleet/metrics.py::compute_metrics": 70,  # SPEED
     "sitl_bridge/fleet/record.py::write_csv": 82,  # SPEED
-    "sitl_bridge/fleet/sitl/cli.py::run": 86,  # LAYOUT
-    "sitl_bridge/fleet/sitl/netns.py::mesh_observed": 70,  # LAYOUT
-    "sitl_bridge/fleet/sitl/processes.py::run_processes": 120,  # LAYOUT
-    "sitl_bridge/fleet/sitl/score.py::score_run": 95,  # LAYOUT
     "sitl_bridge/flight_control/position.py::position_velocity_control": 63,  # JIT
     "sitl_bridge/vehicle/dynamics.py::state_derivative": 66,  # JIT
     "sitl_bridge/vehicle/kernel.py::fleet_step": 66,  # JIT
-    "sitl_bridge/wind/field.py::__init__": 68,  # LAYOUT
     "tools/identify_response.py::fly": 65,  # the lead edits it this session
 }
 

@@ -112,10 +112,9 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def run(args) -> int:
-    from sitl_bridge.fleet.sitl.processes import run_processes
-    from sitl_bridge.fleet.sitl.run import SitlError, SitlOptions
-    from sitl_bridge.fleet.sitl.start import ports_in_use, start_run
+def _options(args):
+    """The run's options from the command line; one-line refusals of what cannot go together."""
+    from sitl_bridge.fleet.sitl.run import SitlOptions
 
     px4 = args.autopilot == "px4"
     if px4 and args.lockstep:
@@ -125,7 +124,7 @@ def run(args) -> int:
     build = args.px4 or (
         Path(os.environ["PX4_SITL_BUILD"]) if os.environ.get("PX4_SITL_BUILD") else None
     )
-    options = SitlOptions(
+    return SitlOptions(
         out=args.out,
         lockstep=not (args.realtime or px4),
         autopilot=args.autopilot,
@@ -136,6 +135,32 @@ def run(args) -> int:
         wall_timeout_s=args.timeout,
         netns=_impairment(args),
     )
+
+
+def _check_ports_free(run_, px4: bool) -> None:
+    """Every fleet port free after teardown, else a process failure (before scoring, so
+    metrics.json and report.md say it too)."""
+    if px4:  # PX4's own ports per instance, not the bridge's
+        from sitl_bridge.px4sitl.fleet import busy_ports
+
+        busy = busy_ports(run_.config, companions=True)
+    else:
+        from sitl_bridge.fleet.sitl.start import ports_in_use
+
+        busy = ports_in_use(run_.config)
+    if busy:
+        message = f"ports still bound after teardown: {', '.join(busy)}"
+        run_.failures.append(message)
+        run_.process_failures.append(message)
+
+
+def run(args) -> int:
+    from sitl_bridge.fleet.sitl.processes import run_processes
+    from sitl_bridge.fleet.sitl.run import SitlError
+    from sitl_bridge.fleet.sitl.start import start_run
+
+    px4 = args.autopilot == "px4"
+    options = _options(args)
     try:
         run_ = start_run(args.config, options)
     except SitlError as exc:  # a fleet port is taken: nothing was started or written
@@ -167,16 +192,7 @@ def run(args) -> int:
         return 3
     finally:
         signal.signal(signal.SIGTERM, previous)
-    if px4:  # PX4's own ports per instance, not the bridge's
-        from sitl_bridge.px4sitl.fleet import busy_ports
-
-        busy = busy_ports(run_.config, companions=True)
-    else:
-        busy = ports_in_use(run_.config)
-    if busy:  # before scoring, so metrics.json and report.md say it too
-        message = f"ports still bound after teardown: {', '.join(busy)}"
-        run_.failures.append(message)
-        run_.process_failures.append(message)
+    _check_ports_free(run_, px4)
     say("scoring the ground truth")
     # imported here, not above: scipy and matplotlib take seconds, and a bad argument or an
     # interrupted run must not wait for them

@@ -152,8 +152,6 @@ def mesh_observed(
     vehicles: Sequence[str], flight_logs: dict[str, Path], duration_s: float
 ) -> dict[str, Any]:
     """What the companions saw: their ``.mesh.json`` counters and the step logs' ages."""
-    from companion.recorder import read_flight_log
-
     per: dict[str, Any] = {}
     received = expected = 0
     p50s, p99s, maxes, ages, lost_events = [], [], [], [], 0
@@ -181,28 +179,16 @@ def mesh_observed(
             for lst, key in ((p50s, "p50"), (p99s, "p99"), (maxes, "max")):
                 if lat[key] is not None:
                     lst.append(lat[key])
-        with contextlib.suppress(OSError, ValueError, KeyError):
-            header, rows = read_flight_log(log)
-            col = {name: k for k, name in enumerate(header)}
-            age_cols = [col[f"age_{o}"] for o in vehicles if o != vid and f"age_{o}" in col]
-            t = np.array([_num(r[col["t"]]) if len(r) == len(header) else np.nan for r in rows])
-            keep = [k for k, tk in enumerate(t) if np.isfinite(tk) and 0.0 <= tk <= duration_s]
-            a = np.array([[_num(rows[k][c]) for c in age_cols] for k in keep]).ravel()
-            a = a[np.isfinite(a)]
-            if a.size:
-                ages.append(a)
-                entry.update(
-                    age_mean_s=float(a.mean()),
-                    age_p99_s=float(np.percentile(a, 99)),
-                    age_max_s=float(a.max()),
-                )
-        events = log.with_name(log.name.removesuffix(".csv") + ".events.csv")
-        with contextlib.suppress(OSError):  # during the mission (before it, unheard = lost)
-            rows = [line.split(",") for line in events.read_text().splitlines()[1:]]
-            n_lost = sum(
-                len(r) >= 3 and r[2] == "mesh_lost" and 0.0 <= _num(r[0]) <= duration_s
-                for r in rows
+        a = _mission_ages(log, vid, vehicles, duration_s)
+        if a is not None and a.size:
+            ages.append(a)
+            entry.update(
+                age_mean_s=float(a.mean()),
+                age_p99_s=float(np.percentile(a, 99)),
+                age_max_s=float(a.max()),
             )
+        n_lost = _lost_events(log, duration_s)
+        if n_lost is not None:
             entry["mesh_lost_events"] = n_lost
             lost_events += n_lost
         per[vid] = entry
@@ -218,6 +204,34 @@ def mesh_observed(
         "mesh_lost_events": lost_events,
         "per_vehicle": per,
     }
+
+
+def _mission_ages(log: Path, vid: str, vehicles: Sequence[str], duration_s: float):
+    """Every finite neighbour age of ``vid``'s step log during the mission (None: unreadable)."""
+    from companion.recorder import read_flight_log
+
+    try:
+        header, rows = read_flight_log(log)
+        col = {name: k for k, name in enumerate(header)}
+        age_cols = [col[f"age_{o}"] for o in vehicles if o != vid and f"age_{o}" in col]
+        t = np.array([_num(r[col["t"]]) if len(r) == len(header) else np.nan for r in rows])
+        keep = [k for k, tk in enumerate(t) if np.isfinite(tk) and 0.0 <= tk <= duration_s]
+        a = np.array([[_num(rows[k][c]) for c in age_cols] for k in keep]).ravel()
+    except (OSError, ValueError, KeyError):
+        return None
+    return a[np.isfinite(a)]
+
+
+def _lost_events(log: Path, duration_s: float) -> int | None:
+    """``mesh_lost`` events during the mission (before it, unheard = lost); None: no file."""
+    events = log.with_name(log.name.removesuffix(".csv") + ".events.csv")
+    try:
+        rows = [line.split(",") for line in events.read_text().splitlines()[1:]]
+    except OSError:
+        return None
+    return sum(
+        len(r) >= 3 and r[2] == "mesh_lost" and 0.0 <= _num(r[0]) <= duration_s for r in rows
+    )
 
 
 def report_section(imp: dict) -> str:

@@ -72,18 +72,10 @@ def _autopilot_ended(run: SitlRun) -> str | None:
 def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -> None:
     """Start the bridge and the companions, wait for the mission, always tear down."""
     opts, config = run.options, run.config
-    out = opts.out
-    logs = out / "logs"
+    logs = opts.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     clock = "--lockstep" if opts.lockstep else "--realtime"
-    if opts.autopilot == "px4":
-        # refined from the PX4 boots and then the flight logs (fleet/sitl/px4.py)
-        offset, agreed = parse_link_section(config).start_at_s, False
-    else:
-        offset = mission_offset_s(config)
-        agreed = offset is None
-        if offset is None:
-            offset = math.inf  # until the companions' agreed start is read from their logs
+    offset, agreed = _start_offset(run)
     duration = config.mission.duration_s
     # Lockstep runs as fast as the host allows, so a loaded host stretches the wall time without
     # anything being wrong: the budget is loose and a stall watchdog (simulated time standing
@@ -99,77 +91,11 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             config = run.config
             say(f"namespaces up (run {topo.run_id}): {opts.netns}")
         _start_autopilots(run, clock, say)
-        for v in config.vehicles:
-            log = logs / f"{v.id}.log"
-            flight_dir = logs / v.id
-            args = [
-                sys.executable,
-                "-m",
-                "companion.cli",
-                "--config",
-                str(run.config_path),
-                "--vehicle",
-                v.id,
-                "--log",
-                str(flight_dir),
-                "-v",
-            ]
-            if opts.lockstep:
-                args.append("--lockstep")
-            with log.open("w") as fh:
-                proc = spawn(
-                    topo, v.id, args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
-                )
-            run.children[v.id] = Child(v.id, proc, log, flight_dir)
+        _start_companions(run, config, topo, logs)
         say(f"{len(run.children)} companions started")
         _write_processes(run)
-        truth = run.truth_path
-        watch = Watch(run, truth, offset)
-        last_report, last_phase = 0.0, ""
-        progress_t, progress_wall = -math.inf, time.monotonic()
-        while True:
-            if run.px4 is not None:
-                from sitl_bridge.fleet.sitl.px4 import live_mission_zero
-
-                watch.offset = live_mission_zero(run, watch.offset)
-            elif agreed and not math.isfinite(watch.offset):
-                found = agreed_offset_s(run)
-                watch.offset = math.inf if found is None else found
-            offset = run.mission_offset_s = watch.offset
-            bridge_now = latest_time(truth)
-            now = bridge_now - offset
-            for vid, at in opts.kill:
-                child = run.children[vid]
-                if child.killed_at is None and now >= at and child.proc.poll() is None:
-                    child.proc.kill()
-                    child.killed_at = now
-                    say(f"killed {vid}'s companion at t = {now:.1f} s")
-            alive = [c for c in run.children.values() if c.proc.poll() is None]
-            for child in run.children.values():
-                if child.ended_s is None and child.proc.poll() is not None:
-                    child.ended_s = time.monotonic() - started
-            line = watch.line(len(alive))
-            phase = line.split(":", 1)[0]
-            if phase != last_phase or time.monotonic() - last_report > 2.0:
-                last_report, last_phase = time.monotonic(), phase
-                say(line)  # every phase as it starts, and the live figures every 2 s
-            if not alive:
-                break
-            ended = _autopilot_ended(run)
-            if ended:
-                _process_failure(run, ended)
-                break
-            if time.monotonic() - started > budget:
-                run.failures.append(f"mission not completed within {budget:.0f} s of wall time")
-                break
-            if bridge_now > progress_t:
-                progress_t, progress_wall = bridge_now, time.monotonic()
-            elif time.monotonic() - progress_wall > STALL_S:
-                run.failures.append(
-                    f"simulation stalled: t = {now:.1f} s did not advance for {STALL_S:.0f} s"
-                )
-                break
-            time.sleep(0.2)
+        watch = Watch(run, run.truth_path, offset)
+        offset = _watch_mission(run, watch, agreed, started, budget, say)
     finally:
         teardown(run)
         if topo is not None:
@@ -178,6 +104,107 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
         _write_processes(run)  # also when interrupted: the pids and exit codes are the record
     if opts.lockstep:
         _silent_from(run, offset)
+    _judge_children(run)
+    _write_processes(run)
+
+
+def _start_offset(run: SitlRun) -> tuple[float, bool]:
+    """Bridge time of mission time 0 as far as known before the start, and whether the
+    companions agree it over the mesh (then inf until their logs say)."""
+    if run.options.autopilot == "px4":
+        # refined from the PX4 boots and then the flight logs (fleet/sitl/px4.py)
+        return parse_link_section(run.config).start_at_s, False
+    offset = mission_offset_s(run.config)
+    if offset is None:
+        return math.inf, True  # until the companions' agreed start is read from their logs
+    return offset, False
+
+
+def _start_companions(run: SitlRun, config, topo, logs) -> None:
+    """One ``companion`` process per vehicle (in its namespace with ``--netns``)."""
+    for v in config.vehicles:
+        log = logs / f"{v.id}.log"
+        flight_dir = logs / v.id
+        args = [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "--config",
+            str(run.config_path),
+            "--vehicle",
+            v.id,
+            "--log",
+            str(flight_dir),
+            "-v",
+        ]
+        if run.options.lockstep:
+            args.append("--lockstep")
+        with log.open("w") as fh:
+            proc = spawn(
+                topo, v.id, args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        run.children[v.id] = Child(v.id, proc, log, flight_dir)
+
+
+def _watch_mission(run: SitlRun, watch: Watch, agreed: bool, started, budget, say) -> float:
+    """Until every companion has exited (or the autopilot ended, the budget ran out, the
+    simulation stalled): kill drills, progress lines. Returns mission time 0's bridge time."""
+    truth = run.truth_path
+    last_report, last_phase = 0.0, ""
+    progress_t, progress_wall = -math.inf, time.monotonic()
+    while True:
+        if run.px4 is not None:
+            from sitl_bridge.fleet.sitl.px4 import live_mission_zero
+
+            watch.offset = live_mission_zero(run, watch.offset)
+        elif agreed and not math.isfinite(watch.offset):
+            found = agreed_offset_s(run)
+            watch.offset = math.inf if found is None else found
+        offset = run.mission_offset_s = watch.offset
+        bridge_now = latest_time(truth)
+        now = bridge_now - offset
+        _kill_due(run, now, say)
+        alive = [c for c in run.children.values() if c.proc.poll() is None]
+        for child in run.children.values():
+            if child.ended_s is None and child.proc.poll() is not None:
+                child.ended_s = time.monotonic() - started
+        line = watch.line(len(alive))
+        phase = line.split(":", 1)[0]
+        if phase != last_phase or time.monotonic() - last_report > 2.0:
+            last_report, last_phase = time.monotonic(), phase
+            say(line)  # every phase as it starts, and the live figures every 2 s
+        if not alive:
+            return offset
+        ended = _autopilot_ended(run)
+        if ended:
+            _process_failure(run, ended)
+            return offset
+        if time.monotonic() - started > budget:
+            run.failures.append(f"mission not completed within {budget:.0f} s of wall time")
+            return offset
+        if bridge_now > progress_t:
+            progress_t, progress_wall = bridge_now, time.monotonic()
+        elif time.monotonic() - progress_wall > STALL_S:
+            run.failures.append(
+                f"simulation stalled: t = {now:.1f} s did not advance for {STALL_S:.0f} s"
+            )
+            return offset
+        time.sleep(0.2)
+
+
+def _kill_due(run: SitlRun, now: float, say) -> None:
+    """``--kill VEHICLE@T``: SIGKILL that companion once mission time ``T`` is reached."""
+    for vid, at in run.options.kill:
+        child = run.children[vid]
+        if child.killed_at is None and now >= at and child.proc.poll() is None:
+            child.proc.kill()
+            child.killed_at = now
+            say(f"killed {vid}'s companion at t = {now:.1f} s")
+
+
+def _judge_children(run: SitlRun) -> None:
+    """A killed companion is a lost vehicle (a safety verdict); any other non-zero exit a
+    process failure."""
     for child in run.children.values():
         if child.killed_at is not None:
             at = child.killed_at if child.silent_from is None else child.silent_from
@@ -188,7 +215,6 @@ def run_processes(run: SitlRun, progress: Callable[[str], None] | None = None) -
             _process_failure(
                 run, f"{child.vehicle}: companion exited {child.exit_code} (see {child.log})"
             )
-    _write_processes(run)
 
 
 _DETACHED = re.compile(

@@ -40,67 +40,22 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     """Write the run directory; returns (metrics, exit status)."""
     config, out = run.config, run.options.out
     sim = load_simulation_config(config)
-    truth = load_bridge_states(run.truth_path, config.ids)
     px4 = run.options.autopilot == "px4"
     flight_logs = _flight_logs(run)
-    if px4:
-        offset = _px4_mission_zero(run, flight_logs)
-    else:
-        offset = run.mission_offset_s
-        if offset is None or not math.isfinite(offset):
-            offset = mission_offset_s(config) or 0.0
-    record = record_from_truth(config, truth, offset)
-    # PX4 reports no offboard setpoint in its ground truth: the command is what each companion
-    # logged it sent
-    merge_flight_logs(record, flight_logs, commands=px4)
+    record = _truth_record(run, flight_logs, px4)
     # Errors are scored over the mission (as fleet sim does); separation over the whole flight,
     # landing included, since that is where a real fleet can still touch.
     flight = record.select(record.t >= -1.0)
     record = record.select((record.t >= 0.0) & (record.t <= config.mission.duration_s))
     metrics = score(record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
-    min_sep, pair, t_min, events, _ = separation(
-        flight, config.fleet.safety_distance_m, sim.sim.airborne_altitude_m
-    )
-    if np.isfinite(min_sep):
-        metrics.update(
-            min_separation_m=float(min_sep),
-            min_separation_pair=list(pair or ()),
-            min_separation_t_s=t_min,
-            collisions=events,
-        )
+    _whole_flight_separation(metrics, flight, config, sim)
     completed = flight.t[-1] >= config.mission.duration_s - 1.0 if flight.count else False
     if not completed:
         run.failures.append(
             f"mission not completed: ground truth ends at t = "
             f"{record.t[-1] if record.count else float('nan'):.1f} s"
         )
-    details = {
-        "sim_time_s": float(record.t[-1] - record.t[0]) if record.count else 0.0,
-        "wall_time_s": run.wall_s,
-        "real_time_factor": (float(record.t[-1] - record.t[0]) / run.wall_s)
-        if run.wall_s
-        else None,
-        "clock": "lockstep" if run.options.lockstep else "realtime",
-        "plant": "px4_sih" if px4 else "six_dof",
-        "autopilot": run.options.autopilot,
-        "controller": config.controller.kind.value,
-        "collision_avoidance": config.controller.collision_avoidance,
-        "safety_filter": parse_safety_section(config).filter.value,
-        "vehicles": len(config.vehicles),
-        "failures": list(run.failures),
-    }
-    details.update(height_band(record, config))
-    if px4:
-        details["mission_zero_s"] = dict(run.mission_zeros)
-    lost = {c.vehicle for c in run.children.values() if c.killed_at is not None}
-    if lost and len(lost) < len(config.vehicles):
-        # The fleet's own score: a lost vehicle's autopilot flies its failsafe, not the mission,
-        # so its errors say nothing about how the others kept the formation around it.
-        rest = score(record.without(lost), config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
-        details["without_lost"] = {
-            "vehicles_excluded": sorted(lost),
-            **{k: rest[k] for k in SURVIVOR_KEYS},
-        }
+    details = _details(run, sim, record, px4)
     if run.netns is not None:
         from sitl_bridge.fleet.sitl.netns import mesh_observed
 
@@ -131,6 +86,69 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     with (out / "report.md").open("a") as fh:
         fh.write(_failures_section(run.failures))
     return written, exit_status(run, collided)
+
+
+def _truth_record(run: SitlRun, flight_logs, px4: bool):
+    """The ground truth on the mission's time axis, with what the companions logged merged in."""
+    config = run.config
+    truth = load_bridge_states(run.truth_path, config.ids)
+    if px4:
+        offset = _px4_mission_zero(run, flight_logs)
+    else:
+        offset = run.mission_offset_s
+        if offset is None or not math.isfinite(offset):
+            offset = mission_offset_s(config) or 0.0
+    record = record_from_truth(config, truth, offset)
+    # PX4 reports no offboard setpoint in its ground truth: the command is what each companion
+    # logged it sent
+    merge_flight_logs(record, flight_logs, commands=px4)
+    return record
+
+
+def _whole_flight_separation(metrics: dict, flight, config, sim) -> None:
+    min_sep, pair, t_min, events, _ = separation(
+        flight, config.fleet.safety_distance_m, sim.sim.airborne_altitude_m
+    )
+    if np.isfinite(min_sep):
+        metrics.update(
+            min_separation_m=float(min_sep),
+            min_separation_pair=list(pair or ()),
+            min_separation_t_s=t_min,
+            collisions=events,
+        )
+
+
+def _details(run: SitlRun, sim, record, px4: bool) -> dict:
+    """metrics.json's run details: clock, plant, law, failures, heights, the survivors' score."""
+    config = run.config
+    details = {
+        "sim_time_s": float(record.t[-1] - record.t[0]) if record.count else 0.0,
+        "wall_time_s": run.wall_s,
+        "real_time_factor": (float(record.t[-1] - record.t[0]) / run.wall_s)
+        if run.wall_s
+        else None,
+        "clock": "lockstep" if run.options.lockstep else "realtime",
+        "plant": "px4_sih" if px4 else "six_dof",
+        "autopilot": run.options.autopilot,
+        "controller": config.controller.kind.value,
+        "collision_avoidance": config.controller.collision_avoidance,
+        "safety_filter": parse_safety_section(config).filter.value,
+        "vehicles": len(config.vehicles),
+        "failures": list(run.failures),
+    }
+    details.update(height_band(record, config))
+    if px4:
+        details["mission_zero_s"] = dict(run.mission_zeros)
+    lost = {c.vehicle for c in run.children.values() if c.killed_at is not None}
+    if lost and len(lost) < len(config.vehicles):
+        # The fleet's own score: a lost vehicle's autopilot flies its failsafe, not the mission,
+        # so its errors say nothing about how the others kept the formation around it.
+        rest = score(record.without(lost), config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+        details["without_lost"] = {
+            "vehicles_excluded": sorted(lost),
+            **{k: rest[k] for k in SURVIVOR_KEYS},
+        }
+    return details
 
 
 def height_band(record, config) -> dict:
