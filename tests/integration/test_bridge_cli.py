@@ -13,8 +13,8 @@ import time
 import pytest
 
 from sitl_bridge.bridge.harness import BridgeProcess
-from sitl_bridge.bridge.probe import MavClient
 from tests.conftest import REPO
+from tests.fixtures.mavclient import MavClient
 from tests.integration import test_bridge_support as support
 from tests.integration.test_bridge_support import free_ports, write_fleet
 

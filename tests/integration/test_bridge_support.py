@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from sitl_bridge.bridge.harness import BridgeProcess
-from sitl_bridge.bridge.probe import MavClient
 from tests.conftest import REPO
+from tests.fixtures.mavclient import MavClient
 
 
 def free_ports(n: int) -> list[int]:

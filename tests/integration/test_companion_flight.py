@@ -67,10 +67,11 @@ from companion.config import load_fleet_config
 from companion.mesh.packet import PacketCodec, VehicleState
 from companion.mesh.settings import parse_mesh_section
 from companion.recorder import read_flight_log
-from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run, teardown
+from sitl_bridge.fleet.sitl import SitlRun
 from sitl_bridge.toml_write import dumps
 from tests.conftest import minimal_fleet
-from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
+from tests.fixtures.flights import FixedPortBroker, flying
+from tests.fixtures.mosquitto import find_mosquitto
 
 pytestmark = pytest.mark.timeout(480)
 
@@ -227,15 +228,6 @@ def topic(vid: str | None, kind: str) -> str:
     return f"quadfleet/{FLEET}/{kind}" if vid is None else f"quadfleet/{FLEET}/{vid}/{kind}"
 
 
-class _Broker(Mosquitto):
-    """The fixture's broker on a port of this file's range (also when it restarts)."""
-
-    def __init__(self, workdir: Path, port: int) -> None:
-        super().__init__(workdir)
-        self.port = port
-        self._started_once = True  # a failed first start retries this port, not a random one
-
-
 # -- the kernel's help: dropping one leader's packets, capturing real ones ---------------------
 
 
@@ -376,7 +368,7 @@ class Flight:
     slot: int
     out: Path
     config: Path
-    broker: _Broker
+    broker: FixedPortBroker
     observer: Observer
     run: SitlRun | None = None
     error: BaseException | None = None
@@ -470,18 +462,6 @@ def _last_truth_time(path: Path) -> float:
     return -1e9
 
 
-def _fly(f: Flight) -> None:
-    try:
-        f.run = start_run(
-            f.config, SitlOptions(out=f.out, lockstep=True, wall_timeout_s=WALL_BUDGET_S)
-        )
-        run_processes(f.run)
-    except BaseException as exc:  # reported by Flight.check
-        f.error = exc
-    finally:
-        f.done.set()
-
-
 # -- the scripts: what happens to each flight while it flies -----------------------------------
 
 
@@ -573,13 +553,6 @@ SCRIPTS = {
     "loss": script_loss,
     "land": script_land,
 }
-
-
-def _script(f: Flight, ctx: dict) -> None:
-    try:
-        SCRIPTS[f.name](f, ctx)
-    except BaseException as exc:
-        f.script_error = exc
 
 
 class MeshAttack(threading.Thread):
@@ -678,7 +651,6 @@ def flights(tmp_path_factory) -> Iterator[dict[str, Flight]]:
     nft = NftDrop()
     ctx = {"nft": nft, "sniff": _root()}
     out: dict[str, Flight] = {}
-    threads: list[threading.Thread] = []
     started = time.monotonic()
     with contextlib.ExitStack() as stack:
         stack.callback(nft.clear)
@@ -686,29 +658,15 @@ def flights(tmp_path_factory) -> Iterator[dict[str, Flight]]:
             p = ports(slot)
             d = root / name
             d.mkdir()
-            broker = stack.enter_context(_Broker(d, p["broker"]))
+            broker = stack.enter_context(FixedPortBroker(d, p["broker"]))
             observer = Observer(
                 p["broker"], f"quadfleet/{FLEET}/#", f"{name}-observer-{os.getpid()}"
             )
             stack.callback(observer.close)
             out[name] = Flight(name, slot, d, write_fleet(d, slot, p["broker"]), broker, observer)
 
-        def stop_everything() -> None:
-            ABORT.set()
-            for f in out.values():
-                if f.run is not None:
-                    teardown(f.run)
-            for t in threads:
-                t.join(30)
-
-        stack.callback(stop_everything)
-        for f in out.values():
-            threads.append(threading.Thread(target=_fly, args=(f,), name=f"fly-{f.name}"))
-            threads.append(threading.Thread(target=_script, args=(f, ctx), name=f"do-{f.name}"))
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(WALL_BUDGET_S + 60)
+        script = lambda f: SCRIPTS[f.name](f, ctx)  # noqa: E731
+        stack.enter_context(flying(out, script, ABORT, WALL_BUDGET_S))
         print(f"\n{len(out)} flights in {time.monotonic() - started:.1f} s of wall time")
         for f in out.values():
             if f.run is not None:

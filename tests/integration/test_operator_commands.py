@@ -40,10 +40,11 @@ import paho.mqtt.client as mqtt
 import pytest
 
 from companion.bus.signing import build_command
-from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run, teardown
+from sitl_bridge.fleet.sitl import SitlRun
 from sitl_bridge.toml_write import dumps
 from tests.conftest import REPO, minimal_fleet
-from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
+from tests.fixtures.flights import FixedPortBroker, flying
+from tests.fixtures.mosquitto import find_mosquitto
 
 pytestmark = pytest.mark.timeout(1200)
 
@@ -270,65 +271,23 @@ def script_cli(f: Flight) -> None:
 SCRIPTS = {"flood": script_flood, "cli": script_cli}
 
 
-def _fly(f: Flight) -> None:
-    try:
-        f.run = start_run(
-            f.config, SitlOptions(out=f.out, lockstep=True, wall_timeout_s=WALL_BUDGET_S)
-        )
-        run_processes(f.run)
-    except BaseException as exc:
-        f.error = exc
-    finally:
-        f.done.set()
-
-
-def _script(f: Flight) -> None:
-    try:
-        SCRIPTS[f.name](f)
-    except BaseException as exc:
-        f.script_error = exc
-
-
-class _Broker(Mosquitto):
-    def __init__(self, workdir: Path, port: int) -> None:
-        super().__init__(workdir)
-        self.port = port
-        self._started_once = True
-
-
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory) -> Iterator[dict[str, Flight]]:
     find_mosquitto()
     root = tmp_path_factory.mktemp("operator_commands")
     ABORT.clear()
     out: dict[str, Flight] = {}
-    threads: list[threading.Thread] = []
     started = time.monotonic()
     with contextlib.ExitStack() as stack:
         for slot, name in enumerate(SCRIPTS):
             d = root / name
             d.mkdir()
-            stack.enter_context(_Broker(d, PORTS[0] + 100 * slot + 90))
+            stack.enter_context(FixedPortBroker(d, PORTS[0] + 100 * slot + 90))
             observer = Observer(PORTS[0] + 100 * slot + 90, f"{name}-observer-{os.getpid()}")
             stack.callback(observer.close)
             out[name] = Flight(name, d, write_fleet(d, slot), observer)
 
-        def stop_everything() -> None:
-            ABORT.set()
-            for f in out.values():
-                if f.run is not None:
-                    teardown(f.run)
-            for t in threads:
-                t.join(30)
-
-        stack.callback(stop_everything)
-        for f in out.values():
-            threads.append(threading.Thread(target=_fly, args=(f,), name=f"fly-{f.name}"))
-            threads.append(threading.Thread(target=_script, args=(f,), name=f"do-{f.name}"))
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(WALL_BUDGET_S + 60)
+        stack.enter_context(flying(out, lambda f: SCRIPTS[f.name](f), ABORT, WALL_BUDGET_S))
         print(f"\n{len(out)} flights in {time.monotonic() - started:.1f} s of wall time")
         yield out
 
