@@ -33,7 +33,7 @@ def _url(text: str) -> str:
 
 def _check_log_dir(companion) -> None:
     """The recorder's directory exists (or is created now) and is writable, before takeoff."""
-    from companion.recorder import parse_recorder_section
+    from companion.recorder_settings import parse_recorder_section
 
     config, options = companion.config, companion.options
     settings = parse_recorder_section(config)
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     from companion.app import EXIT_LINK, EXIT_USAGE, CompanionOptions, build_companion
     from companion.link.url import LinkError
-    from companion.mesh.node import MeshSocketError
+    from companion.mesh.transport import MeshSocketError
 
     options = CompanionOptions(args.config, args.vehicle, args.mavlink, args.log, args.lockstep)
     try:

@@ -179,19 +179,8 @@ class ControlLoop:
         healthy = verdict is None or verdict.healthy
         if phase is FlightPhase.FLYING and t is not None and healthy:
             decision = self._degradation(t, own)
-            result = self._step(t, own, decision)
+            acceleration, yaw_rate, command, result = self._fly(t, own, decision)
             output, safety = result.output, result.safety
-            acceleration, yaw_rate = result.acceleration[0], float(result.yaw_rate[0])
-            if safety is not None and safety.infeasible[0]:
-                # No command met every barrier: the fallback may push away, never climb away.
-                acceleration = no_climb(acceleration, own.velocity)
-            command = result.command[0].copy()  # what was sent: feed-forward, safety model
-            command[:3] = acceleration
-            self._count(result)
-            if any(self._drag):  # PX4 is asked for the acceleration plus the airframe's drag
-                acceleration = drag_compensated(
-                    acceleration, own.velocity, self._drag, self._limits
-                )
         elif not healthy:
             # no law, only damp the own velocity until PX4 Hold takes over
             brake_acc, _, _ = last_line(brake(own.velocity)[None, :], np.zeros(1), self._limits)
@@ -201,24 +190,7 @@ class ControlLoop:
         latency = time.monotonic() - own.received_monotonic
 
         self._state.acceleration[self.index] = command
-        if self.mesh is not None and stage is not None:  # start = "fleet", before t = 0
-            flags = self._flags(phase, decision) | stage[0]
-            state = VehicleState(
-                stage[1], own.position, own.velocity, own.yaw, own.yaw_rate, flags=flags
-            )
-            self.mesh.announce(state, own.time_boot_ms / 1000.0)
-        elif self.mesh is not None and t is not None:
-            self.mesh.send(
-                VehicleState(
-                    t,
-                    own.position,
-                    own.velocity,
-                    own.yaw,
-                    own.yaw_rate,
-                    tuple(command),
-                    self._flags(phase, decision, healthy),
-                )
-            )
+        self._broadcast(t, own, stage, phase, decision, healthy, command)
         step = LoopStep(
             t if t is not None else float("nan"),
             own.time_boot_ms,
@@ -240,6 +212,42 @@ class ControlLoop:
         if self.recorder is not None:
             self._record(step)
         self.stats.compute_s.append(time.monotonic() - started)
+
+    def _fly(self, t: float, own: OwnState, decision):
+        """The law's step for this vehicle -> (setpoint, yaw rate, broadcast command, result)."""
+        result = self._step(t, own, decision)
+        acceleration, yaw_rate = result.acceleration[0], float(result.yaw_rate[0])
+        if result.safety is not None and result.safety.infeasible[0]:
+            # No command met every barrier: the fallback may push away, never climb away.
+            acceleration = no_climb(acceleration, own.velocity)
+        command = result.command[0].copy()  # what was sent: feed-forward, safety model
+        command[:3] = acceleration
+        self._count(result)
+        if any(self._drag):  # PX4 is asked for the acceleration plus the airframe's drag
+            acceleration = drag_compensated(acceleration, own.velocity, self._drag, self._limits)
+        return acceleration, yaw_rate, command, result
+
+    def _broadcast(self, t, own: OwnState, stage, phase, decision, healthy, command) -> None:
+        """The own state to the mesh: a start announcement before t = 0 (``start = "fleet"``),
+        then the state and the command sent, every tick."""
+        if self.mesh is not None and stage is not None:  # start = "fleet", before t = 0
+            flags = self._flags(phase, decision) | stage[0]
+            state = VehicleState(
+                stage[1], own.position, own.velocity, own.yaw, own.yaw_rate, flags=flags
+            )
+            self.mesh.announce(state, own.time_boot_ms / 1000.0)
+        elif self.mesh is not None and t is not None:
+            self.mesh.send(
+                VehicleState(
+                    t,
+                    own.position,
+                    own.velocity,
+                    own.yaw,
+                    own.yaw_rate,
+                    tuple(command),
+                    self._flags(phase, decision, healthy),
+                )
+            )
 
     def _gather(self, own: OwnState) -> None:
         """Fleet state: neighbours from the mesh, own row from the autopilot."""

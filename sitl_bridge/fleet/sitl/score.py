@@ -19,14 +19,9 @@ from sitl_bridge.fleet.ground_truth import load_bridge_states, merge_flight_logs
 from sitl_bridge.fleet.metrics import HEADLINE, separation
 from sitl_bridge.fleet.rundir import _fmt, _jsonable, score, write_run
 from sitl_bridge.fleet.sim import RunOptions, simulate
-from sitl_bridge.fleet.sitl import (
-    EXIT_OK,
-    EXIT_PROCESS,
-    EXIT_SAFETY,
-    SitlRun,
-    mission_offset_s,
-)
-from sitl_bridge.px4sitl.harness import flight_logs as _flight_logs
+from sitl_bridge.fleet.sitl.px4 import flight_logs as _flight_logs
+from sitl_bridge.fleet.sitl.run import EXIT_OK, EXIT_PROCESS, EXIT_SAFETY, SitlRun
+from sitl_bridge.fleet.sitl.start import mission_offset_s
 
 COMPARED = (*HEADLINE, "max_gain")
 
@@ -45,9 +40,63 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     """Write the run directory; returns (metrics, exit status)."""
     config, out = run.config, run.options.out
     sim = load_simulation_config(config)
-    truth = load_bridge_states(run.truth_path, config.ids)
     px4 = run.options.autopilot == "px4"
     flight_logs = _flight_logs(run)
+    record = _truth_record(run, flight_logs, px4)
+    # Errors are scored over the mission (as fleet sim does); separation over the whole flight,
+    # landing included, since that is where a real fleet can still touch.
+    flight = record.select(record.t >= -1.0)
+    record = record.select((record.t >= 0.0) & (record.t <= config.mission.duration_s))
+    if record.count < 2:
+        raise ValueError(
+            "the ground truth holds no sample of the mission with every vehicle in it "
+            f"(logs in {out / 'logs'})"
+        )
+    metrics = score(record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+    _whole_flight_separation(metrics, flight, config, sim)
+    completed = flight.t[-1] >= config.mission.duration_s - 1.0 if flight.count else False
+    if not completed:
+        run.failures.append(
+            f"mission not completed: ground truth ends at t = "
+            f"{record.t[-1] if record.count else float('nan'):.1f} s"
+        )
+    details = _details(run, sim, record, px4)
+    if run.netns is not None:
+        from sitl_bridge.fleet.sitl.netns import mesh_observed
+
+        mesh = mesh_observed(config.ids, flight_logs, config.mission.duration_s)
+        details["impairment"] = {**run.netns, "mesh": mesh}
+    if compare_with_sim:
+        reference = simulate(config, sim, RunOptions())
+        ref = score(reference.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+        ref.pop("min_separation_series", None)
+        details["fleet_sim"] = {k: ref[k] for k in COMPARED}
+    written = write_run(out, config, record, metrics, title="fleet sitl", details=details)
+    if compare_with_sim:
+        with (out / "report.md").open("a") as fh:
+            fh.write(_comparison_table(written))
+    if run.netns is not None:
+        from sitl_bridge.fleet.sitl.netns import report_section
+
+        with (out / "report.md").open("a") as fh:
+            fh.write(report_section(details["impairment"]))
+    collided = written["collisions"] > 0
+    if collided:
+        run.failures.append(
+            f"{written['collisions']} pair-event(s) below {config.fleet.safety_distance_m:g} m"
+        )
+    written["failures"] = list(run.failures)
+    # write_run wrote the failures known before scoring; the collision verdict joins them
+    (out / "metrics.json").write_text(json.dumps(_jsonable(written), indent=2) + "\n")
+    with (out / "report.md").open("a") as fh:
+        fh.write(_failures_section(run.failures))
+    return written, exit_status(run, collided)
+
+
+def _truth_record(run: SitlRun, flight_logs, px4: bool):
+    """The ground truth on the mission's time axis, with what the companions logged merged in."""
+    config = run.config
+    truth = load_bridge_states(run.truth_path, config.ids)
     if px4:
         _px4_mission_zero(run, flight_logs)
         truth, offset = _px4_truth_on_mission_time(run, truth, flight_logs), 0.0
@@ -59,16 +108,10 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
     # PX4 reports no offboard setpoint in its ground truth: the command is what each companion
     # logged it sent
     merge_flight_logs(record, flight_logs, commands=px4)
-    # Errors are scored over the mission (as fleet sim does); separation over the whole flight,
-    # landing included, since that is where a real fleet can still touch.
-    flight = record.select(record.t >= -1.0)
-    record = record.select((record.t >= 0.0) & (record.t <= config.mission.duration_s))
-    if record.count < 2:
-        raise ValueError(
-            "the ground truth holds no sample of the mission with every vehicle in it "
-            f"(logs in {out / 'logs'})"
-        )
-    metrics = score(record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+    return record
+
+
+def _whole_flight_separation(metrics: dict, flight, config, sim) -> None:
     min_sep, pair, t_min, events, _ = separation(
         flight, config.fleet.safety_distance_m, sim.sim.airborne_altitude_m
     )
@@ -79,12 +122,11 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
             min_separation_t_s=t_min,
             collisions=events,
         )
-    completed = flight.t[-1] >= config.mission.duration_s - 1.0 if flight.count else False
-    if not completed:
-        run.failures.append(
-            f"mission not completed: ground truth ends at t = "
-            f"{record.t[-1] if record.count else float('nan'):.1f} s"
-        )
+
+
+def _details(run: SitlRun, sim, record, px4: bool) -> dict:
+    """metrics.json's run details: clock, plant, law, failures, heights, the survivors' score."""
+    config = run.config
     details = {
         "sim_time_s": float(record.t[-1] - record.t[0]) if record.count else 0.0,
         "wall_time_s": run.wall_s,
@@ -112,36 +154,7 @@ def score_run(run: SitlRun, compare_with_sim: bool = True) -> tuple[dict, int]:
             "vehicles_excluded": sorted(lost),
             **{k: rest[k] for k in SURVIVOR_KEYS},
         }
-    if run.netns is not None:
-        from sitl_bridge.fleet.sitl_netns import mesh_observed
-
-        mesh = mesh_observed(config.ids, flight_logs, config.mission.duration_s)
-        details["impairment"] = {**run.netns, "mesh": mesh}
-    if compare_with_sim:
-        reference = simulate(config, sim, RunOptions())
-        ref = score(reference.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
-        ref.pop("min_separation_series", None)
-        details["fleet_sim"] = {k: ref[k] for k in COMPARED}
-    written = write_run(out, config, record, metrics, title="fleet sitl", details=details)
-    if compare_with_sim:
-        with (out / "report.md").open("a") as fh:
-            fh.write(_comparison_table(written))
-    if run.netns is not None:
-        from sitl_bridge.fleet.sitl_netns import report_section
-
-        with (out / "report.md").open("a") as fh:
-            fh.write(report_section(details["impairment"]))
-    collided = written["collisions"] > 0
-    if collided:
-        run.failures.append(
-            f"{written['collisions']} pair-event(s) below {config.fleet.safety_distance_m:g} m"
-        )
-    written["failures"] = list(run.failures)
-    # write_run wrote the failures known before scoring; the collision verdict joins them
-    (out / "metrics.json").write_text(json.dumps(_jsonable(written), indent=2) + "\n")
-    with (out / "report.md").open("a") as fh:
-        fh.write(_failures_section(run.failures))
-    return written, exit_status(run, collided)
+    return details
 
 
 def height_band(record, config) -> dict:
