@@ -92,6 +92,11 @@ def _acceptable(ref: mavlink.MAVLink, data: bytes) -> bool:
     try:
         parsed = ref.parse_buffer(data) or []
     except Exception:
+        parsed = None
+    if ref.buf_len() > 0 or parsed is None:  # UDP keeps frames whole: a cut one never joins
+        ref.buf, ref.buf_index = bytearray(), 0  # the next datagram (the link's rule too)
+        ref.expected_length = mavlink.HEADER_LEN_V1 + 2
+    if parsed is None:
         return False
     return any(m.get_type() != "BAD_DATA" and m.get_srcSystem() == SYSID for m in parsed)
 
