@@ -1,4 +1,4 @@
-"""``fleet``: check, simulate, compare and generate fleets.
+"""``fleet``: check, simulate, compare, sweep, tune and generate fleets.
 
 Errors are one line on stderr and a non-zero exit (2 for bad input), never a traceback: this
 command runs as a systemd pre-start check on drones and in scripts on laptops.
@@ -61,6 +61,10 @@ def _parser() -> argparse.ArgumentParser:
     from sitl_bridge.fleet import command
 
     command.add_parser(sub)
+
+    from sitl_bridge.fleet.tune import cli as tune_cli
+
+    tune_cli.add_parser(sub)
 
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
     n.add_argument("--leaders", type=count(1), required=True)
@@ -226,6 +230,12 @@ def _sitl(args) -> int:
     return sitl_cli.run(args)
 
 
+def _tune(args) -> int:
+    from sitl_bridge.fleet.tune import cli as tune_cli
+
+    return tune_cli.run(args)
+
+
 def _command(args) -> int:
     from sitl_bridge.fleet import command
 
@@ -240,6 +250,7 @@ _COMMANDS = {
     "sitl": _sitl,
     "new": _new,
     "command": _command,
+    "tune": _tune,
 }
 
 if __name__ == "__main__":

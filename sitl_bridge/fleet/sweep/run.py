@@ -27,6 +27,7 @@ KEPT = (
     "safety_correction_mean_m_s2",
     "safety_correction_max_m_s2",
     "safety_fallback_samples",
+    "saturated_fraction",
 )
 
 
