@@ -124,6 +124,7 @@ def test_bridge_exits_1_when_a_port_is_taken(fleet, which):
 # -- fleet --------------------------------------------------------------------------------
 
 _NEW = ["new", "--leaders", "2", "--followers", "1"]
+_TUNE = ["tune", "configs/paper.toml", "--out", "OUT", "--law", "pid"]
 
 
 @pytest.mark.parametrize(
@@ -141,6 +142,12 @@ _NEW = ["new", "--leaders", "2", "--followers", "1"]
         ["sweep", "configs/paper.toml", "--out", "OUT", "--runs", "0"],
         ["sweep", "configs/paper.toml", "--out", "OUT", "--runs", "2", "--duration", "inf"],
         ["sweep", "configs/paper.toml", "--out", "OUT", "--runs", "2", "--workers", "0"],
+        [*_TUNE, "--trials", "0"],
+        [*_TUNE, "--trials", "2", "--draws", "-1"],
+        [*_TUNE, "--trials", "2", "--duration", "inf"],
+        [*_TUNE, "--trials", "2", "--mission-duration", "0"],
+        [*_TUNE, "--trials", "2", "--max-saturation", "nan"],
+        [*_TUNE, "--trials", "2", "--workers", "0"],
         ["sitl", "configs/paper.toml", "--out", "OUT", "--timeout", "nan"],
         ["sitl", "configs/paper.toml", "--out", "OUT", "--kill", "L1@inf"],
         ["sitl", "configs/paper.toml", "--out", "OUT", "--netns", "--loss", "nan"],
