@@ -110,7 +110,10 @@ def _optimise(client, study, plan: Plan, opts: TuneOptions, in_flight: int):
     for future in stream:
         number, k = keys.pop(future.key)
         trial, params, results = running[number]
-        results[k] = future.result()
+        try:
+            results[k] = future.result()
+        except Exception as exc:  # a lost worker fails this trial, not the study
+            results[k] = {"error": f"{type(exc).__name__}: {exc}"}
         future.release()
         if any(r is None for r in results):
             continue
