@@ -128,6 +128,13 @@ def _pareto_plot(history: list[dict], path: Path, meta: dict) -> Path:
     if first and first["state"] == "COMPLETE":
         ax.scatter([first["control_effort"]], [first["iae"]], marker="*", s=150, c="#e67e22",
                    label="fleet file's gains", zorder=3)  # fmt: skip
+    top = best(history)
+    if top:
+        ax.scatter([top["control_effort"]], [top["iae"]], s=160, facecolors="none",
+                   edgecolors="k", label=f"best feasible (#{top['number']})", zorder=4)  # fmt: skip
+    values = [h["iae"] for h in done]
+    if values and max(values) > 10.0 * min(values) > 0:
+        ax.set_yscale("log")
     ax.set_xlabel("mean control effort per scenario [m/s]")
     ax.set_ylabel("mean IAE per scenario [m s]")
     ax.set_title(f"{meta['law'].upper()}, filter {meta['safety_filter']}: {len(done)} trials")
