@@ -340,6 +340,9 @@ class Companion:
         if self.mesh is not None:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
+            if step is not None:  # neighbour ages for the ground station (fleet view)
+                ages = dict(zip(self.config.ids, step.ages.tolist(), strict=False))
+                out["mesh"]["ages"] = {v: a for v, a in ages.items() if v != self.options.vehicle}
             errors += [f"mesh: {vid} lost" for vid in lost]
             errors += [
                 f"mesh: {vid}'s clock outside the freshness window"
@@ -351,6 +354,7 @@ class Companion:
         if loop.stats.non_finite_commands:
             errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
         out["errors"] = errors
+        out["extra"] = {"safety_interventions": loop.stats.safety_interventions}
         return out
 
     async def _commands(self, mission, policy) -> None:

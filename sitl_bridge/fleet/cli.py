@@ -62,6 +62,10 @@ def _parser() -> argparse.ArgumentParser:
 
     command.add_parser(sub)
 
+    from sitl_bridge.groundstation import cli as view
+
+    view.add_parser(sub)
+
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
     n.add_argument("--leaders", type=count(1), required=True)
     n.add_argument("--followers", type=count(0), required=True)
@@ -232,6 +236,12 @@ def _command(args) -> int:
     return command.run(args)
 
 
+def _view(args) -> int:
+    from sitl_bridge.groundstation import cli as view
+
+    return view.run(args)
+
+
 _COMMANDS = {
     "check": _check,
     "sim": _sim,
@@ -240,6 +250,7 @@ _COMMANDS = {
     "sitl": _sitl,
     "new": _new,
     "command": _command,
+    "view": _view,
 }
 
 if __name__ == "__main__":

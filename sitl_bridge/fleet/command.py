@@ -47,7 +47,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     config = load_fleet_config(args.config)
-    settings = _settings(config, args)
+    settings = operator_settings(config, args)
     lifetime = settings.command_lifetime_s if args.lifetime is None else args.lifetime
     if not (math.isfinite(lifetime) and 0.0 < lifetime <= MAX_LIFETIME_S):
         raise ConfigError(f"--lifetime must be in (0, {MAX_LIFETIME_S:g}] s, got {lifetime:g}")
@@ -55,7 +55,17 @@ def run(args) -> int:
         raise ConfigError(f"--wait-ack must be in (0, 3600] s, got {args.wait_ack:g}")
     vehicles = config.ids if args.vehicle is None else (config.vehicle(args.vehicle).id,)
     try:
-        acks = asyncio.run(_send(config, settings, args.action, args.vehicle, lifetime, args))
+        _, acks = asyncio.run(
+            send_command(
+                config,
+                settings,
+                args.action,
+                args.vehicle,
+                lifetime_s=lifetime,
+                wait_ack_s=args.wait_ack,
+                on_sent=_say_sent,
+            )
+        )
     except aiomqtt.MqttError as exc:
         print(
             f"fleet: error: broker {settings.host}:{settings.port}: {_line(exc)}", file=sys.stderr
@@ -75,8 +85,11 @@ def run(args) -> int:
     return status
 
 
-def _settings(config: FleetConfig, args) -> MqttSettings:
-    """The fleet's ``[mqtt]`` with the operator's overrides (a bare url needs no section)."""
+def operator_settings(config: FleetConfig, args) -> MqttSettings:
+    """The fleet's ``[mqtt]`` with the operator's overrides (a bare url needs no section).
+
+    ``args`` has ``config`` (the fleet file's path), ``mqtt``, ``username`` and
+    ``password_file`` (``fleet command``'s and ``fleet view``'s options)."""
     settings = parse_mqtt_section(config)
     if args.mqtt is not None:
         parts = urlsplit(args.mqtt)
@@ -103,47 +116,45 @@ def _settings(config: FleetConfig, args) -> MqttSettings:
     return settings
 
 
-async def _send(config, settings, action, vehicle, lifetime, args) -> dict[str, dict]:
+async def send_command(
+    config: FleetConfig,
+    settings: MqttSettings,
+    action: str,
+    vehicle: str | None,
+    *,
+    lifetime_s: float,
+    wait_ack_s: float,
+    on_sent=None,
+) -> tuple[str, dict[str, dict]]:
+    """Publish one stamped (and, when the fleet says so, signed) command; collect its acks.
+
+    The one operator command path (``fleet command`` and ``fleet view``): returns the command
+    id and the acks that came within ``wait_ack_s``, by vehicle. ``on_sent(id, topic, signed)``
+    is called once it is published, before any ack is waited for. Raises ``aiomqtt.MqttError``
+    when the broker cannot be reached."""
     fleet = config.fleet.name
     topics = Topics(fleet, vehicle or "+")
     topic = topics.command if vehicle else topics.fleet_command
     expected = {vehicle} if vehicle else set(config.ids)
     command_id = f"op-{secrets.token_hex(6)}"
-    tls = None
-    if settings.tls:
-        tls = aiomqtt.TLSParameters(
-            ca_certs=str(settings.ca_file) if settings.ca_file else None,
-            certfile=str(settings.cert_file) if settings.cert_file else None,
-            keyfile=str(settings.key_file) if settings.key_file else None,
-        )
     acks: dict[str, dict] = {}
-    async with aiomqtt.Client(
-        settings.host,
-        settings.port,
-        username=settings.username,
-        password=settings.password,
-        identifier=f"quadfleet-operator-{os.getpid()}-{secrets.token_hex(3)}",
-        tls_params=tls,
-        timeout=10.0,
-    ) as client:
+    async with _client(settings) as client:
         await client.subscribe(topics.ack, qos=1)  # before publishing: no ack is missed
         payload = build_command(
             action,
             topic=topic,
             id=command_id,
             sent_unix=time.time(),
-            lifetime_s=lifetime,
+            lifetime_s=lifetime_s,
             key=settings.command_key,
         )
         await client.publish(topic, payload, qos=1)
-        signed = "signed" if settings.command_key is not None else "unsigned"
-        print(
-            f"sent {action} {command_id} to {vehicle or 'the fleet'} on {topic} ({signed}, "
-            f"lifetime {lifetime:g} s)",
-            flush=True,
-        )
+        if on_sent is not None:
+            on_sent(
+                command_id, topic, settings.command_key is not None, action, vehicle, lifetime_s
+            )
         try:
-            async with asyncio.timeout(args.wait_ack):
+            async with asyncio.timeout(wait_ack_s):
                 async for message in client.messages:
                     ack = _ack(message.payload, command_id)
                     if ack is not None and ack["vehicle"] in expected - set(acks):
@@ -152,7 +163,34 @@ async def _send(config, settings, action, vehicle, lifetime, args) -> dict[str, 
                             break
         except TimeoutError:
             pass
-    return acks
+    return command_id, acks
+
+
+def _client(settings: MqttSettings) -> aiomqtt.Client:
+    tls = None
+    if settings.tls:
+        tls = aiomqtt.TLSParameters(
+            ca_certs=str(settings.ca_file) if settings.ca_file else None,
+            certfile=str(settings.cert_file) if settings.cert_file else None,
+            keyfile=str(settings.key_file) if settings.key_file else None,
+        )
+    return aiomqtt.Client(
+        settings.host,
+        settings.port,
+        username=settings.username,
+        password=settings.password,
+        identifier=f"quadfleet-operator-{os.getpid()}-{secrets.token_hex(3)}",
+        tls_params=tls,
+        timeout=10.0,
+    )
+
+
+def _say_sent(command_id, topic, signed, action, vehicle, lifetime_s) -> None:
+    print(
+        f"sent {action} {command_id} to {vehicle or 'the fleet'} on {topic} "
+        f"({'signed' if signed else 'unsigned'}, lifetime {lifetime_s:g} s)",
+        flush=True,
+    )
 
 
 def _ack(payload, command_id: str) -> dict | None:

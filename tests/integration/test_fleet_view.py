@@ -1,0 +1,306 @@
+"""``fleet view`` in a real headless Chromium, on a real lockstep fleet over a real Mosquitto.
+
+One flight of four vehicles (leaders L1, L2; followers F1, F2 between them; 50 Hz control, a
+12 s mission) flies as ``fleet sitl --lockstep --mqtt URL --kill F2@8`` (one ``sitl-bridge``
+and one ``companion`` process per vehicle); commands must be HMAC-signed. ``fleet view`` runs
+as its own process and the browser (Playwright driving apt's Chromium) watches it:
+
+- the page has one row per vehicle of the fleet file, no more;
+- at mission times 2, 4 and 6 s (as the page shows them) every vehicle's displayed x, y, z
+  agree with the bridge's ground truth (``states.csv``, mission time) within 0.05 m, and they
+  moved (the take-off climbs 1 m in 3 s);
+- a click on F1's ``land`` at 5 s: F1's ack appears in the command log, and the ground truth
+  has F1 down while the leaders still fly;
+- a fleet-wide ``hold`` opens a confirmation; cancelling it sends nothing;
+- F2's companion SIGKILLed at 8 s: the page raises the "F2 lost" banner;
+- afterwards ``fleet view OUT`` replays the run: scrubbed to 6.0 s, the table shows the states
+  of ``states.csv`` at that time (to the displayed 3 decimals).
+
+The screenshot of the live page (banner raised) goes to ``docs/img/fleet-view.png``.
+Lockstep makes the flight independent of this loaded machine's speed; nothing here asserts a
+wall-clock time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_bridge.fleet.sweep.toml import dumps
+from tests.conftest import REPO, minimal_fleet
+from tests.fixtures.browser import ViewServer, browser, find_chromium
+from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
+from tests.integration.test_fleet_sitl import port_block  # noqa: F401 (a fixture)
+
+pytestmark = pytest.mark.timeout(600)
+
+MISSION_S = 12.0
+START_AT_S = 4.5
+SAMPLE_AT = (2.0, 4.0, 6.0)
+LAND_AT = 5.0
+KILL = ("F2", 8.0)
+REPLAY_AT = 6.0
+TOLERANCE_M = 0.05
+"""Telemetry's position is the companion's newest state (one 20 ms tick behind the bridge at
+most, < 0.5 m/s here) shown to 3 decimals: a few millimetres; 0.05 m is the bound the bus's
+own test (test_companion_flight) holds telemetry to."""
+KEY = "7c" * 32
+SCREENSHOT = REPO / "docs" / "img" / "fleet-view.png"
+WALL_BUDGET_S = 400.0
+
+
+def write_fleet(directory: Path, base: int, broker: Mosquitto) -> Path:
+    d = minimal_fleet()
+    d["vehicles"].append(
+        {
+            "id": "F2",
+            "role": "follower",
+            "neighbours": ["L1", "L2"],
+            "initial": [0.0, 1.0, 0.0, 0.0],
+        }
+    )
+    for k, v in enumerate(d["vehicles"]):
+        v["mavlink"] = f"udpin:127.0.0.1:{base + k}"
+    d["controller"]["rate_hz"] = 50.0
+    d["mission"]["duration_s"] = MISSION_S
+    d["mesh"] = {"host": "127.0.0.1", "base_port": base + 40}
+    d["sitl"] = {
+        "bind_host": "127.0.0.1",
+        "bind_base_port": base + 20,
+        "gcs": False,
+        "lockstep_timeout_s": 5.0,
+        "params": {"COM_DISARM_LAND": 0.5},
+    }
+    d["link"] = {"start_at_s": START_AT_S, "arm_lead_s": 2.5, "land_at_end": False}
+    d["mqtt"] = {
+        "url": broker.url(),
+        "reconnect_min_s": 0.1,
+        "reconnect_max_s": 0.5,
+        "keepalive_s": 5,
+        "telemetry_hz": 10.0,
+        "command_auth": "hmac",
+        "command_key": KEY,
+    }
+    path = directory / "fleet.toml"
+    path.write_text(dumps(d, header=f"test_fleet_view, ports {base}..{base + 99}"))
+    return path
+
+
+def truth(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """states.csv per vehicle: t, x, y, z as arrays."""
+    out: dict[str, dict[str, list]] = {}
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            v = out.setdefault(row["vehicle"], {"t": [], "x": [], "y": [], "z": []})
+            for k in v:
+                v[k].append(float(row[k]))
+    return {vid: {k: np.array(a) for k, a in v.items()} for vid, v in out.items()}
+
+
+SHOWN_JS = """() => {
+  const snap = window.fleetView.snap; if (!snap) return null;
+  const rows = {};
+  for (const tr of document.querySelectorAll('#vehicles tbody tr')) {
+    const cell = (f) => tr.querySelector(`td[data-field="${f}"]`).textContent;
+    const v = snap.vehicles[tr.dataset.vehicle] || {};
+    rows[tr.dataset.vehicle] = {t: v.t ?? null, x: cell('x'), y: cell('y'), z: cell('z'),
+                                phase: cell('phase'), lost: tr.classList.contains('lost')};
+  }
+  return {t: snap.t, rows, banner: document.getElementById('banner').innerText,
+          bannerShown: !document.getElementById('banner').hidden};
+}"""
+
+
+def shown(page) -> dict | None:
+    return page.evaluate(SHOWN_JS)
+
+
+def wait_page(
+    page, predicate, what: str, done: threading.Event | None = None, budget=WALL_BUDGET_S
+):
+    deadline = time.monotonic() + budget
+    while time.monotonic() < deadline:
+        s = shown(page)
+        if s is not None and predicate(s):
+            return s
+        if done is not None and done.is_set():
+            break
+        page.wait_for_timeout(50)
+    raise AssertionError(f"the page never showed {what}: last {shown(page)}")
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory, port_block) -> Iterator[dict]:  # noqa: F811
+    find_mosquitto()
+    find_chromium()
+    root = tmp_path_factory.mktemp("fleet_view")
+    out = root / "run"
+    notes: dict = {"samples": []}
+    with contextlib.ExitStack() as stack:
+        broker = stack.enter_context(Mosquitto(root))
+        config = write_fleet(root, port_block(), broker)
+        notes["config"] = config
+        view = stack.enter_context(ViewServer(str(config), log=root / "view.log"))
+        b = stack.enter_context(browser())
+        page = b.new_page(viewport={"width": 1500, "height": 880})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(view.url)
+        page.wait_for_selector("#vehicles tbody tr")
+        notes["rows"] = page.eval_on_selector_all(
+            "#vehicles tbody tr", "rows => rows.map(r => r.dataset.vehicle)"
+        )
+        sitl = subprocess.Popen(
+            [
+                sys.executable, "-m", "sitl_bridge.fleet.cli", "sitl", str(config),
+                "--out", str(out), "--lockstep", "--mqtt", broker.url(), "--no-sim",
+                "--kill", f"{KILL[0]}@{KILL[1]:g}", "--timeout", str(int(WALL_BUDGET_S)),
+            ],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        stack.callback(_stop, sitl)
+        done = threading.Event()
+        reader = threading.Thread(target=_drain, args=(sitl, notes, done), daemon=True)
+        reader.start()
+        _script(page, notes, done)
+        sitl.wait(timeout=WALL_BUDGET_S)
+        reader.join(10)
+        notes["sitl_rc"] = sitl.returncode
+        notes["page_errors"] = errors
+        notes["out"] = out
+        with ViewServer(str(out), log=root / "replay.log") as replay:
+            notes["replay"] = _replay(b.new_page(), replay.url)
+        yield notes
+
+
+def _replay(page, url: str) -> dict:
+    """The run replayed, scrubbed to REPLAY_AT."""
+    page.goto(url)
+    page.wait_for_selector("#scrub")
+    wait_page(page, lambda s: s["t"] is not None, "the replay's first frame", budget=30)
+    page.fill("#scrub", str(REPLAY_AT))
+    page.dispatch_event("#scrub", "input")
+    near = lambda s: abs(s["t"] - REPLAY_AT) < 0.011  # noqa: E731
+    return wait_page(page, near, "the scrubbed frame", budget=30)
+
+
+def _drain(proc: subprocess.Popen, notes: dict, done: threading.Event) -> None:
+    notes["sitl_output"] = proc.stdout.read() if proc.stdout else ""
+    done.set()
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def _script(page, notes: dict, done: threading.Event) -> None:
+    """What the operator does while the fleet flies (mission times as the page shows them)."""
+    ids = ("L1", "L2", "F1", "F2")
+    for at in SAMPLE_AT:
+        s = wait_page(
+            page,
+            lambda s, at=at: all((s["rows"][v]["t"] or -1e9) >= at for v in ids),
+            f"every vehicle at t >= {at}",
+            done,
+        )
+        notes["samples"].append(s)
+        if at == 4.0:
+            wait_page(page, lambda s: (s["rows"]["F1"]["t"] or 0) >= LAND_AT, "F1 at 5 s", done)
+            page.click('button[data-action="land"][data-vehicle="F1"]')
+            notes["land_clicked"] = shown(page)
+    ack = page.wait_for_selector(
+        'li[data-action="land"][data-target="F1"] [data-ack="F1"]', timeout=120_000
+    )
+    notes["land_ack"] = ack.inner_text()
+    # A fleet-wide command asks first; cancelled, nothing is sent.
+    before = page.locator("#commands li").count()
+    page.click('button[data-fleet-action="hold"]')
+    notes["confirm_open"] = page.is_visible("#confirm")
+    notes["confirm_text"] = page.inner_text("#confirm-text")
+    page.click("#confirm-no")
+    page.wait_for_timeout(1000)
+    notes["confirm_closed"] = not page.is_visible("#confirm")
+    notes["commands_after_cancel"] = page.locator("#commands li").count() - before
+    s = wait_page(page, lambda s: "F2 lost" in s["banner"] and s["bannerShown"], "F2's banner")
+    notes["lost"] = s
+    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT))
+
+
+def test_the_page_shows_every_vehicle_of_the_fleet_file(flight):
+    assert flight["rows"] == ["L1", "L2", "F1", "F2"]
+    assert flight["page_errors"] == []
+
+
+def test_positions_move_and_agree_with_the_ground_truth(flight):
+    assert flight["sitl_rc"] is not None, flight.get("sitl_output", "")[-3000:]
+    gt = truth(flight["out"] / "states.csv")
+    worst = 0.0
+    for s in flight["samples"]:
+        for vid, row in s["rows"].items():
+            k = int(np.argmin(np.abs(gt[vid]["t"] - row["t"])))
+            assert abs(gt[vid]["t"][k] - row["t"]) < 0.011, (vid, row["t"], gt[vid]["t"][k])
+            shown_p = np.array([float(row[a]) for a in "xyz"])
+            true_p = np.array([gt[vid][a][k] for a in "xyz"])
+            err = float(np.linalg.norm(shown_p - true_p))
+            worst = max(worst, err)
+            assert err < TOLERANCE_M, (vid, row, true_p)
+    first, last = flight["samples"][0]["rows"], flight["samples"][-1]["rows"]
+    for vid in first:
+        moved = np.linalg.norm([float(last[vid][a]) - float(first[vid][a]) for a in "xyz"])
+        assert moved > 0.1, (vid, first[vid], last[vid])
+    print(f"\nshown vs ground truth at t = {SAMPLE_AT}: worst {worst:.4f} m (bound {TOLERANCE_M})")
+
+
+def test_a_land_click_lands_that_vehicle_and_its_ack_appears(flight):
+    assert flight["land_ack"] == "F1: ok", flight["land_ack"]
+    gt = truth(flight["out"] / "states.csv")
+    clicked = flight["land_clicked"]["rows"]["F1"]["t"]
+    f1, l1 = gt["F1"], gt["L1"]
+    # F1 on the ground (its initial z is 0) before the mission's end, the leaders still up.
+    down = f1["t"][(f1["z"] < 0.05) & (f1["t"] > clicked)]
+    assert down.size, "F1 never came down"
+    at = float(down[0])
+    k = int(np.argmin(np.abs(l1["t"] - at)))
+    assert at < MISSION_S and l1["z"][k] > 0.8, (at, l1["z"][k])
+    print(f"land clicked at t = {clicked:.2f} s; F1 down at {at:.2f} s, L1 at {l1['z'][k]:.2f} m")
+
+
+def test_fleet_wide_commands_need_a_confirmation(flight):
+    assert flight["confirm_open"] is True
+    assert "all 4 vehicles" in flight["confirm_text"], flight["confirm_text"]
+    assert flight["confirm_closed"] is True
+    assert flight["commands_after_cancel"] == 0
+
+
+def test_a_lost_vehicle_raises_the_banner(flight):
+    s = flight["lost"]
+    assert s["rows"]["F2"]["lost"] is True
+    assert all(not s["rows"][v]["lost"] for v in ("L1", "L2")), s["rows"]
+    assert SCREENSHOT.is_file() and SCREENSHOT.stat().st_size > 10_000
+
+
+def test_a_replay_scrubs_to_a_time_and_shows_the_states_of_states_csv(flight):
+    gt = truth(flight["out"] / "states.csv")
+    s = flight["replay"]
+    assert abs(s["t"] - REPLAY_AT) < 0.011, s["t"]
+    assert set(s["rows"]) == set(gt)
+    for vid, row in s["rows"].items():
+        k = int(np.searchsorted(gt[vid]["t"], s["t"] + 1e-9, side="right")) - 1
+        for a in "xyz":
+            assert abs(float(row[a]) - gt[vid][a][k]) <= 0.0006, (vid, a, row, gt[vid][a][k])
