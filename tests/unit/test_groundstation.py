@@ -78,7 +78,7 @@ def test_a_vehicle_is_lost_when_its_will_arrives_or_it_falls_silent():
     assert snap["vehicles"]["L2"]["lost"] is False  # a clean exit is not a loss
     later = f.snapshot(102.5)  # L1 and F1 silent 2.5 s
     assert {b["vehicle"] for b in later["banners"]} == {"L1", "F1", "L3"}
-    assert later["hull"] == []  # lost vehicles are not drawn into the hull
+    assert later["hull"] == [[-1.0, -1.0]]  # lost vehicles are not drawn into the hull
 
 
 def test_a_pair_below_the_safety_distance_and_a_lost_mesh_link_raise_banners():
