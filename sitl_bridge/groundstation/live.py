@@ -14,6 +14,7 @@ import os
 import random
 import secrets
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import aiomqtt
@@ -44,6 +45,39 @@ class CommandRules:
     """How long to wait for the acks before showing the silent vehicles."""
 
 
+class LatestTelemetryQueue(asyncio.Queue):
+    """aiomqtt's incoming queue, keeping one telemetry message per vehicle.
+
+    When the view falls behind (a loaded machine, a burst), a vehicle's newer telemetry
+    replaces its older one still waiting, in place, so the backlog is bounded by the fleet's
+    size and what is drawn is never older than one round of the queue. Status and acks are
+    never dropped and keep their order. (``_init``/``_put``/``_get``/``_qsize`` are the hooks
+    asyncio's own LifoQueue and PriorityQueue use.)"""
+
+    def _init(self, maxsize: int) -> None:
+        self._queue: deque = deque()
+        self._latest: dict[str, object] = {}
+        self.superseded = 0
+
+    def _qsize(self) -> int:
+        return len(self._queue)
+
+    def _put(self, message) -> None:
+        topic = message.topic.value
+        if not topic.endswith("/telemetry"):
+            self._queue.append(message)
+        elif topic in self._latest:
+            self._latest[topic] = message
+            self.superseded += 1
+        else:
+            self._latest[topic] = message
+            self._queue.append(topic)
+
+    def _get(self):
+        item = self._queue.popleft()
+        return self._latest.pop(item) if isinstance(item, str) else item
+
+
 class Live:
     """The live fleet: model, broker connection, command sender."""
 
@@ -58,6 +92,8 @@ class Live:
         self.broker = BrokerState(f"{scheme}://{settings.host}:{settings.port}")
         self.changed = asyncio.Event()
         self._tasks: set[asyncio.Task] = set()
+        self._queue_now: LatestTelemetryQueue | None = None
+        self._superseded_before = 0
 
     async def monitor(self) -> None:
         """Subscribe to the fleet's telemetry, status and acks; reconnect for ever."""
@@ -79,11 +115,24 @@ class Live:
                             payload = b"" if payload is None else str(payload).encode()
                         if self.fleet.on_message(message.topic.value, bytes(payload), time.time()):
                             self.changed.set()
+
             except aiomqtt.MqttError as exc:
                 self.broker.connected = False
                 self.broker.error = " ".join(str(exc).split())[:200] or type(exc).__name__
                 self.changed.set()
             await asyncio.sleep(backoff.next())
+
+    @property
+    def superseded(self) -> int:
+        """Telemetry replaced by a newer message of its vehicle before it was read."""
+        now = 0 if self._queue_now is None else self._queue_now.superseded
+        return self._superseded_before + now
+
+    def _queue(self, maxsize: int = 0) -> LatestTelemetryQueue:
+        """aiomqtt's ``queue_type``: one queue per connection, its count kept."""
+        self._superseded_before = self.superseded
+        self._queue_now = LatestTelemetryQueue(maxsize)
+        return self._queue_now
 
     def _client(self) -> aiomqtt.Client:
         s = self.settings
@@ -103,6 +152,7 @@ class Live:
             keepalive=10,
             timeout=10.0,
             tls_params=tls,
+            queue_type=self._queue,  # type: ignore[arg-type]
         )
 
     def command(self, action: str, vehicle: str | None) -> None:

@@ -91,6 +91,8 @@ class LiveFleet:
         self.last_error = ""
         self.version = 0
         """Bumped on every accepted message: the pusher sends a snapshot when it moved."""
+        self.arrival_lag_s: deque[float] = deque(maxlen=4096)
+        """Recent telemetry's age on arrival (now - its ``wall_time``): the bus's own delay."""
 
     # -- input -------------------------------------------------------------------------------
 
@@ -105,8 +107,10 @@ class LiveFleet:
             if vid not in self._vehicles:
                 raise WireError(f"vehicle {vid[:64]!r} is not in the fleet file")
             if kind == "telemetry":
-                self._vehicles[vid].telemetry = parse_telemetry(payload)
+                tm = self._vehicles[vid].telemetry = parse_telemetry(payload)
                 self._vehicles[vid].received_wall = now
+                if tm["wall_time"] is not None:
+                    self.arrival_lag_s.append(now - tm["wall_time"])
             elif kind == "status":
                 self._vehicles[vid].status = parse_status(payload)
             else:

@@ -106,6 +106,8 @@ async def _health(request: web.Request) -> web.Response:
             "mode": "live",
             "messages": f.messages,
             "malformed": f.malformed,
+            "superseded": source.superseded,
+            "arrival_lag_s": list(f.arrival_lag_s),
             "last_error": f.last_error,
             "broker_connected": source.broker.connected,
             "broker_error": source.broker.error,
@@ -122,6 +124,7 @@ def live_snapshot(live: Live) -> dict[str, Any]:
         "connected": live.broker.connected,
         "error": live.broker.error,
     }
+    snap["input"]["superseded"] = live.superseded
     snap["server_wall"] = time.time()
     return snap
 

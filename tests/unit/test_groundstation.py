@@ -134,3 +134,28 @@ def test_replay_frames_are_the_rows_at_or_before_the_time(tmp_path):
     late = replay.frame(99.0)
     assert late["t"] == 0.5 and late["vehicles"]["F1"]["safety_interventions"] == 2
     assert late["vehicles"]["L1"]["position"] == [0.0, 0.0, 1.0]
+
+
+async def test_the_incoming_queue_keeps_one_telemetry_per_vehicle_and_every_status():
+    import aiomqtt
+
+    from sitl_bridge.groundstation.live import LatestTelemetryQueue
+
+    def msg(topic: str, payload: bytes) -> aiomqtt.Message:
+        return aiomqtt.Message(topic, payload, 0, False, 0, None)
+
+    q = LatestTelemetryQueue()
+    sent = [
+        ("quadfleet/m/L1/telemetry", b"1"),
+        ("quadfleet/m/L1/status", b"s1"),
+        ("quadfleet/m/F1/telemetry", b"a"),
+        ("quadfleet/m/L1/telemetry", b"2"),
+        ("quadfleet/m/L1/status", b"s2"),
+        ("quadfleet/m/L1/telemetry", b"3"),
+    ]
+    for topic, payload in sent:
+        q.put_nowait(msg(topic, payload))
+    got = []
+    while not q.empty():
+        got.append((await q.get()).payload)
+    assert got == [b"3", b"s1", b"a", b"s2"] and q.superseded == 2

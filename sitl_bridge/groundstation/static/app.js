@@ -152,7 +152,7 @@ function play() {
 
 function show(snap) {
   state.snap = snap;
-  const now = Date.now() / 1000;
+  const fresh = [];
   for (const v of Object.values(snap.vehicles)) {
     if (snap.mode === "live" && v.position && !v.position.includes(null)) {
       const trail = (state.trails[v.id] ||= []);
@@ -162,8 +162,7 @@ function show(snap) {
     }
     if (snap.mode === "live" && v.seq != null && v.wall_time != null && state.lastSeq[v.id] !== v.seq) {
       state.lastSeq[v.id] = v.seq;
-      state.lags.push(now - v.wall_time);
-      if (state.lags.length > 100000) state.lags.splice(0, 50000);
+      fresh.push(v.wall_time);
     }
   }
   header(snap);
@@ -171,6 +170,10 @@ function show(snap) {
   rows(snap);
   commands(snap.commands);
   draw(snap);
+  // display lag: from the companion's publish (its wall_time) to this frame's DOM being ready
+  const now = Date.now() / 1000;
+  for (const wall of fresh) state.lags.push(now - wall);
+  if (state.lags.length > 100000) state.lags.splice(0, 50000);
   state.renders += 1;
   document.body.dataset.t = snap.t ?? "";
 }
@@ -186,7 +189,8 @@ function header(snap) {
   $("wind").textContent = snap.wind ? `wind ${snap.wind.map((w) => fmt(w, 2)).join(", ")} m/s` :
     "wind – (not in telemetry)";
   if (snap.input) {
-    $("input").textContent = `${snap.input.messages} msgs` + (snap.input.malformed ?
+    $("input").textContent = `${snap.input.messages} msgs` +
+      (snap.input.superseded ? `, ${snap.input.superseded} superseded` : "") + (snap.input.malformed ?
       `, ${snap.input.malformed} malformed (last: ${snap.input.last_error})` : "");
   }
 }
