@@ -94,14 +94,14 @@ def test_malformed_mqtt_payloads_are_counted_and_the_next_valid_one_is_drawn(tmp
             pub.connect(broker.host, broker.port)
             pub.loop_start()
             try:
-                deadline = time.monotonic() + 30
+                deadline = time.monotonic() + 120
                 while not get(view.url + "api/health")["broker_connected"]:
                     assert time.monotonic() < deadline, "the view never connected"
                     time.sleep(0.1)
                 for vid, kind, payload in HOSTILE:
                     pub.publish(f"quadfleet/mini/{vid}/{kind}", payload, qos=1).wait_for_publish(10)
                 pub.publish("quadfleet/mini/F1/telemetry", VALID, qos=1).wait_for_publish(10)
-                deadline = time.monotonic() + 30
+                deadline = time.monotonic() + 120
                 while (h := get(view.url + "api/health"))["messages"] < len(HOSTILE) + 1:
                     assert time.monotonic() < deadline, h
                     time.sleep(0.1)

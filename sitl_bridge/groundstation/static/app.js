@@ -210,8 +210,10 @@ function rows(snap) {
     const link = v.lost ? (v.status === "offline" ? "offline" : `silent ${fmt(v.age_s, 1)} s`) :
       v.status === "replay" ? "–" : `${v.status}${v.age_s != null ? ` ${fmt(v.age_s, 1)} s` : ""}`;
     const mesh = v.mesh || {};
-    const ages = mesh.ages ? Object.entries(mesh.ages).map(([k, a]) => `${k} ${fmt(a, 2)}`).join(" ") : "";
-    const meshText = (mesh.lost && mesh.lost.length ? `lost ${mesh.lost.join(",")} ` : "") + ages;
+    const ages = mesh.ages ? Object.entries(mesh.ages) : [];
+    const oldest = ages.reduce((m, [k, a]) => (m && m[1] >= a ? m : [k, a]), null);
+    const meshText = (mesh.lost && mesh.lost.length ? `lost ${mesh.lost.join(",")} ` : "") +
+      (oldest ? `oldest ${oldest[0]} ${fmt(oldest[1], 2)} s` : "");
     const cells = {
       role: v.role, phase: v.phase ?? "–", autopilot_mode: v.autopilot_mode ?? "–",
       armed: v.armed == null ? "–" : v.armed ? "yes" : "no", link, t: fmt(v.t, 2),
@@ -222,7 +224,9 @@ function rows(snap) {
       const td = tr.querySelector(`td[data-field="${k}"]`);
       if (td.textContent !== String(text)) td.textContent = text;
     }
-    tr.querySelector('td[data-field="mesh"]').className = mesh.lost && mesh.lost.length ? "mesh-bad" : "";
+    const meshCell = tr.querySelector('td[data-field="mesh"]');
+    meshCell.className = mesh.lost && mesh.lost.length ? "mesh-bad" : "";
+    meshCell.title = ages.map(([k, a]) => `${k} ${fmt(a, 3)} s`).join("\n"); // every age on hover
     tr.classList.toggle("lost", !!v.lost);
     tr.classList.toggle("closest", !!(pair && pair.below && (pair.a === v.id || pair.b === v.id)));
   }
