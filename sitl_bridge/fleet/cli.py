@@ -62,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
 
     command.add_parser(sub)
 
-    from sitl_bridge.groundstation import cli as view
+    from sitl_bridge.fleet.view import cli as view
 
     view.add_parser(sub)
 
@@ -237,7 +237,7 @@ def _command(args) -> int:
 
 
 def _view(args) -> int:
-    from sitl_bridge.groundstation import cli as view
+    from sitl_bridge.fleet.view import cli as view
 
     return view.run(args)
 

@@ -30,8 +30,8 @@ from urllib.parse import urlsplit
 from aiohttp import WSMsgType, web
 
 from sitl_bridge.fleet.command import ACTIONS
-from sitl_bridge.groundstation.live import Live
-from sitl_bridge.groundstation.replay import Replay
+from sitl_bridge.fleet.view.live import Live
+from sitl_bridge.fleet.view.replay import Replay
 
 _TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css"}
 _IDLE_PUSH_S = 0.5
@@ -40,7 +40,7 @@ _IDLE_PUSH_S = 0.5
 
 def _assets() -> dict[str, tuple[bytes, str]]:
     """Every file of the package's ``static/`` folder, read once."""
-    root = resources.files("sitl_bridge.groundstation") / "static"
+    root = resources.files("sitl_bridge.fleet.view") / "static"
     out = {}
     for item in root.iterdir():
         suffix = "." + item.name.rsplit(".", 1)[-1]

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl_bridge.groundstation.model import FleetInfo, banners, frame_summary
+from sitl_bridge.fleet.view.model import FleetInfo, banners, frame_summary
 
 REQUIRED = ("t", "vehicle", "x", "y", "z")
 _NUMERIC = (

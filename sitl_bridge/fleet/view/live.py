@@ -23,7 +23,7 @@ from companion.bus.bus import Backoff
 from companion.bus.settings import MqttSettings
 from companion.config import FleetConfig
 from sitl_bridge.fleet.command import send_command
-from sitl_bridge.groundstation.model import LiveFleet
+from sitl_bridge.fleet.view.model import LiveFleet
 
 
 @dataclass

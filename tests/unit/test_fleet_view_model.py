@@ -7,10 +7,10 @@ import json
 
 import pytest
 
-from sitl_bridge.groundstation.geometry import closest_pair, convex_hull
-from sitl_bridge.groundstation.model import FleetInfo, LiveFleet
-from sitl_bridge.groundstation.replay import load_run
-from sitl_bridge.groundstation.wire import WireError, parse_ack, parse_telemetry
+from sitl_bridge.fleet.view.geometry import closest_pair, convex_hull
+from sitl_bridge.fleet.view.model import FleetInfo, LiveFleet
+from sitl_bridge.fleet.view.replay import load_run
+from sitl_bridge.fleet.view.wire import WireError, parse_ack, parse_telemetry
 
 INFO = FleetInfo(
     "mini",
@@ -139,7 +139,7 @@ def test_replay_frames_are_the_rows_at_or_before_the_time(tmp_path):
 async def test_the_incoming_queue_keeps_one_telemetry_per_vehicle_and_every_status():
     import aiomqtt
 
-    from sitl_bridge.groundstation.live import LatestTelemetryQueue
+    from sitl_bridge.fleet.view.live import LatestTelemetryQueue
 
     def msg(topic: str, payload: bytes) -> aiomqtt.Message:
         return aiomqtt.Message(topic, payload, 0, False, 0, None)

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from companion.config import FleetConfig
-from sitl_bridge.groundstation.geometry import closest_pair, convex_hull
-from sitl_bridge.groundstation.wire import (
+from sitl_bridge.fleet.view.geometry import closest_pair, convex_hull
+from sitl_bridge.fleet.view.wire import (
     WireError,
     parse_ack,
     parse_status,

@@ -54,7 +54,7 @@ def _port(text: str) -> int:
 
 def run(args) -> int:
     from companion.config import ConfigError
-    from sitl_bridge.groundstation.replay import ReplayError, load_run
+    from sitl_bridge.fleet.view.replay import ReplayError, load_run
 
     if args.source.is_dir():
         try:
@@ -74,8 +74,8 @@ def _live(args):
     from companion.bus.messages import MAX_LIFETIME_S
     from companion.config import ConfigError, load_fleet_config
     from sitl_bridge.fleet.command import operator_settings
-    from sitl_bridge.groundstation.live import CommandRules, Live
-    from sitl_bridge.groundstation.model import FleetInfo, LiveFleet
+    from sitl_bridge.fleet.view.live import CommandRules, Live
+    from sitl_bridge.fleet.view.model import FleetInfo, LiveFleet
 
     config = load_fleet_config(args.source)
     args.config = args.source
@@ -90,8 +90,8 @@ def _live(args):
 async def _serve(source, host: str, port: int, what: str) -> int:
     from aiohttp import web
 
-    from sitl_bridge.groundstation.live import Live
-    from sitl_bridge.groundstation.server import build_app
+    from sitl_bridge.fleet.view.live import Live
+    from sitl_bridge.fleet.view.server import build_app
 
     runner = web.AppRunner(build_app(source), access_log=None, handle_signals=False)
     await runner.setup()
