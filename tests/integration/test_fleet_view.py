@@ -12,7 +12,8 @@ as its own process and the browser (Playwright driving apt's Chromium) watches i
 - a click on F1's ``land`` at 5 s: F1's ack appears in the command log, and the ground truth
   has F1 down while the leaders still fly;
 - a fleet-wide ``hold`` opens a confirmation; cancelling it sends nothing;
-- F2's companion SIGKILLed at 8 s: the page raises the "F2 lost" banner;
+- F2's companion SIGKILLed at 8 s: its last will reaches the page, which raises the "F2 lost
+  (offline)" banner (the silence rule is set to 120 s here, so only the will can raise it);
 - afterwards ``fleet view OUT`` replays the run: scrubbed to 6.0 s, the table shows the states
   of ``states.csv`` at that time (to the displayed 3 decimals).
 
@@ -41,7 +42,7 @@ from tests.fixtures.browser import ViewServer, browser, find_chromium
 from tests.fixtures.mosquitto import Mosquitto, find_mosquitto
 from tests.integration.test_fleet_sitl import port_block  # noqa: F401 (a fixture)
 
-pytestmark = pytest.mark.timeout(600)
+pytestmark = pytest.mark.timeout(900)
 
 MISSION_S = 12.0
 START_AT_S = 4.5
@@ -149,7 +150,12 @@ def flight(tmp_path_factory, port_block) -> Iterator[dict]:  # noqa: F811
         broker = stack.enter_context(Mosquitto(root))
         config = write_fleet(root, port_block(), broker)
         notes["config"] = config
-        view = stack.enter_context(ViewServer(str(config), log=root / "view.log"))
+        # Lost by its last will only: on this loaded box a starved companion can fall silent
+        # for seconds of wall time without dying (lockstep waits for it), which the default
+        # 3 s silence rule would rightly report, but not what this test is about.
+        view = stack.enter_context(
+            ViewServer(str(config), "--lost-after", "120", log=root / "view.log")
+        )
         b = stack.enter_context(browser())
         page = b.new_page(viewport={"width": 1500, "height": 880})
         errors: list[str] = []
@@ -236,7 +242,9 @@ def _script(page, notes: dict, done: threading.Event) -> None:
     page.wait_for_timeout(1000)
     notes["confirm_closed"] = not page.is_visible("#confirm")
     notes["commands_after_cancel"] = page.locator("#commands li").count() - before
-    s = wait_page(page, lambda s: "F2 lost" in s["banner"] and s["bannerShown"], "F2's banner")
+    s = wait_page(
+        page, lambda s: "F2 lost (offline)" in s["banner"] and s["bannerShown"], "F2's banner"
+    )
     notes["lost"] = s
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOT))

@@ -133,7 +133,7 @@ def _one_snapshot(url: str) -> dict:
 def test_bad_command_requests_are_refused_with_one_line(tmp_path):
     with Mosquitto(tmp_path) as broker:
         config = fleet_file(tmp_path, broker.url())
-        with ViewServer(str(config), log=tmp_path / "view.log") as view:
+        with ViewServer(str(config), "--wait-ack", "1", log=tmp_path / "view.log") as view:
             url = view.url + "api/command"
             cases = [
                 (b'{"action": "land", "vehicle": null}', "application/json", None, 400, "confirm"),
@@ -150,9 +150,19 @@ def test_bad_command_requests_are_refused_with_one_line(tmp_path):
                 code, text = post(url, body, kind, origin)
                 assert code == status, (body[:40], code, text)
                 assert needle.lower() in text.lower() and "\n" not in text.strip(), text
+            # Good ones still go (no vehicle answers here: each is shown silent after --wait-ack)
             code, _ = post(url, b'{"action": "land", "vehicle": "F1"}')
-            assert code == 202  # a good one still goes (no vehicle answers: shown as silent)
-            assert get(view.url + "api/health")["broker_connected"] is True
+            assert code == 202
+            code, _ = post(url, b'{"action": "hold", "vehicle": null, "confirm": true}')
+            assert code == 202
+            deadline = time.monotonic() + 120
+            while len(log := [c for c in _one_snapshot(view.url)["commands"] if c["done"]]) < 2:
+                assert time.monotonic() < deadline, log
+                time.sleep(0.5)
+            by_target = {c["target"]: c for c in log}
+            assert by_target["F1"]["silent"] == ["F1"] and by_target["F1"]["action"] == "land"
+            assert by_target["fleet"]["silent"] == ["L1", "L2", "F1"], by_target["fleet"]
+            assert all(c["id"].startswith("op-") and c["error"] is None for c in log), log
 
 
 def _csv(path: Path, text: str) -> Path:
