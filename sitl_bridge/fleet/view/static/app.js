@@ -11,6 +11,7 @@ window.fleetView = state; // read by the tests and the benchmark
 const $ = (id) => document.getElementById(id);
 const SVGNS = "http://www.w3.org/2000/svg";
 const TRAIL_POINTS = 600;
+const DRAWN_TRAIL_POINTS = 150;
 
 function escape(text) {
   return String(text).replace(/[&<>"']/g, (c) => ({
@@ -280,7 +281,9 @@ function plot(svg, snap, vs, b, i, j, [u0, u1], [w0, w1], top) {
   }
   const tNow = snap.t ?? Infinity;
   for (const [vid, pts] of Object.entries(state.trails)) {
-    const shown = snap.mode === "replay" ? pts.filter((p) => p[0] <= tNow) : pts;
+    const upTo = snap.mode === "replay" ? pts.filter((p) => p[0] <= tNow) : pts;
+    const every = Math.ceil(upTo.length / DRAWN_TRAIL_POINTS); // the drawing's cost is per point
+    const shown = upTo.filter((_, k) => k % every === 0 || k === upTo.length - 1);
     if (shown.length < 2) continue;
     const color = state.info.roles[vid] === "leader" ? "#1f5fbf" : "#c25e00";
     parts.push(`<polyline points="${shown.map((p) => `${X(p[1 + i]).toFixed(1)},${Y(p[1 + j]).toFixed(1)}`).join(" ")}" fill="none" stroke="${color}" stroke-opacity="0.35"/>`);
