@@ -65,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     from sitl_bridge.fleet.tune import cli as tune_cli
 
     tune_cli.add_parser(sub)
+    from sitl_bridge.fleet.view import cli as view
+
+    view.add_parser(sub)
 
     n = sub.add_parser("new", help="generate a fleet file (template, scale tests)")
     n.add_argument("--leaders", type=count(1), required=True)
@@ -242,6 +245,12 @@ def _command(args) -> int:
     return command.run(args)
 
 
+def _view(args) -> int:
+    from sitl_bridge.fleet.view import cli as view
+
+    return view.run(args)
+
+
 _COMMANDS = {
     "check": _check,
     "sim": _sim,
@@ -251,6 +260,7 @@ _COMMANDS = {
     "new": _new,
     "command": _command,
     "tune": _tune,
+    "view": _view,
 }
 
 if __name__ == "__main__":
