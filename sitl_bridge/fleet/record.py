@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,86 +94,9 @@ class FlightRecord:
 
     def write_csv(self, path: Path) -> None:
         """``states.csv``: long format, one row per vehicle per sample (architecture contract)."""
-        header = [
-            "t",
-            "vehicle",
-            "x",
-            "y",
-            "z",
-            "yaw",
-            "vx",
-            "vy",
-            "vz",
-            "role",
-            "x_des",
-            "y_des",
-            "z_des",
-            "yaw_des",
-            "error_m",
-            "ax_cmd",
-            "ay_cmd",
-            "az_cmd",
-            "yaw_rate_cmd",
-            "k_x",
-            "k_y",
-            "k_z",
-            "k_yaw",
-            "sigma_x",
-            "sigma_y",
-            "sigma_z",
-            "sigma_yaw",
-            "saturated",
-            "wind_x",
-            "wind_y",
-            "wind_z",
-            "tilt",
-            "safety_intervened",
-            "safety_correction",
-            "safety_fallback",
-        ]
-        n = len(self.ids)
-        rec = self.trimmed()
-        error_norm = np.linalg.norm(rec.error[..., :3], axis=-1)
-        numeric = np.concatenate(
-            [
-                rec.position,
-                rec.yaw[..., None],
-                rec.velocity,
-            ],
-            axis=-1,
-        )
-        tail = np.concatenate(
-            [
-                rec.desired,
-                error_norm[..., None],
-                rec.command[..., :3],
-                rec.yaw_rate_command[..., None],
-                rec.gains,
-                rec.sigma,
-            ],
-            axis=-1,
-        )
-        last = np.concatenate([rec.wind, rec.tilt[..., None]], axis=-1)
-        with path.open("w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(header)
-            for k in range(rec.count):
-                t = f"{rec.t[k]:.3f}"
-                for i in range(n):
-                    writer.writerow(
-                        [
-                            t,
-                            self.ids[i],
-                            *(f"{v:.5g}" for v in numeric[k, i]),
-                            self.roles[i],
-                            *(f"{v:.5g}" for v in tail[k, i]),
-                            int(rec.saturated[k, i]),
-                            *(f"{v:.4g}" for v in last[k, i]),
-                            int(rec.safety_intervened[k, i]),
-                            f"{rec.safety_correction[k, i]:.4g}",
-                            int(rec.safety_fallback[k, i]),
-                        ]
-                    )
+        from sitl_bridge.fleet.states_csv import write_states_csv
+
+        write_states_csv(self.trimmed(), path)
 
 
 SERIES = (

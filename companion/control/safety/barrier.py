@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.control.safety.rows_kernel import pair_kernel
 from companion.control.safety.settings import SafetySettings
 
 
@@ -70,86 +71,54 @@ def pair_rows(
     own: np.ndarray,
     fleet: Fleet,
 ) -> PairRows:
-    """All rows at once, vectorised over own vehicles and others.
+    """All rows at once, over own vehicles and others (compiled: :mod:`.rows_kernel`).
 
     Heard states are extrapolated over their age with their broadcast commands; how far the true
     acceleration may have moved from the broadcast meanwhile (``command_change_m_s2``, zero for
     the own vehicles, whose commands are known) widens the keep-out radius and the velocity bound.
     """
+    normal, bound, considered, h, silent = pair_kernel(
+        np.asarray(own, dtype=np.int64),
+        *_fleet_arrays(fleet),
+        kernel_parameters(settings, keep_out_m, command_change_m_s2),
+    )
+    return PairRows(normal, bound, considered, h, silent)
+
+
+def kernel_parameters(settings: SafetySettings, keep_out_m: float, change: float) -> np.ndarray:
+    """The parameter vector of :func:`.rows_kernel.pair_kernel` (built once per filter)."""
     s = settings
-    delta = s.disturbance_m_s2
-    ages = fleet.ages
-    n = len(ages)
-    cmd = fleet.command if np.isfinite(fleet.command).all() else np.nan_to_num(fleet.command)
-    aged = bool(ages.any())
-    y, y_dot = fleet.flat_position, fleet.flat_velocity
-    if aged:  # extrapolate every state to now with its broadcast command
-        y = y + y_dot * ages[:, None] + 0.5 * cmd * (ages**2)[:, None]
-        y_dot = y_dot + cmd * ages[:, None]
-    heard = np.isfinite(y).all(axis=1) & np.isfinite(y_dot).all(axis=1) & ~fleet.landed
-    heard &= np.isfinite(ages)
-    silent = heard & (ages > s.silent_after_s)
-    any_silent = bool(silent.any())
-    mine, mine_dot = y[own], y_dot[own]  # the asking vehicles are never silent to themselves
-    if any_silent:  # a ball around where it was last heard, not moving, growing
-        y = np.where(silent[:, None], fleet.position, y)
-        y_dot = np.where(silent[:, None], 0.0, y_dot)
+    return np.array(
+        [
+            keep_out_m,
+            change,
+            s.disturbance_m_s2,
+            s.silent_after_s,
+            s.radius_m,
+            s.k1,
+            s.k2,
+            s.share,
+            s.silent_speed_m_s,
+            1.0 if s.silent_stops else 0.0,
+            s.silent_loss_timeout_s,
+            s.silent_brake_m_s2,
+            s.silent_hold_m,
+            s.disturbance_m_s2,
+        ],
+        dtype=float,
+    )
 
-    p = mine[:, None, :] - y[None]
-    v = mine_dot[:, None, :] - y_dot[None]
-    radius = keep_out_m  # an array only when ages or silence widen it pair by pair
-    err_v = 0.0
-    growth = 0.0
-    if aged:
-        # Row r knows only its own vehicle's commands: everyone else's may have moved since
-        # their broadcast, including the other rows' vehicles of a batched (simulator) call.
-        change = np.full((len(own), n), command_change_m_s2)
-        change[np.arange(len(own)), own] = 0.0
-        stale = np.where(silent, 0.0, ages)[None]
-        err_j = np.where(silent[None], 0.0, change + delta)
-        radius = radius + 0.5 * err_j * stale**2 + 0.5 * delta * (ages[own] ** 2)[:, None]
-        err_v = err_j * stale + delta * ages[own][:, None]
-    growth_rate = 0.0
-    if any_silent:
-        reach, rate, accel = silent_reach(
-            s, ages, np.linalg.norm(fleet.velocity, axis=1), np.linalg.norm(cmd, axis=1)
-        )
-        growth = np.where(silent, rate, 0.0)[None]
-        growth_rate = np.where(silent, accel, 0.0)[None]
-        radius = radius + np.where(silent, reach, 0.0)[None]
 
-    dist = np.sqrt(np.einsum("knd,knd->kn", p, p))
-    tiny = dist < 1e-9
-    safe_dist = np.where(tiny, 1e-9, dist)
-    normal = p / safe_dist[..., None]
-    if tiny.any():  # coincident centres: separate along x, the lower index towards -x
-        order = np.where(own[:, None] < np.arange(n)[None], -1.0, 1.0)
-        normal[tiny] = 0.0
-        normal[..., 0] = np.where(tiny, order, normal[..., 0])
-
-    h = dist**2 - radius**2
-    h_dot = 2.0 * np.einsum("knd,knd->kn", p, v) - 2.0 * safe_dist * err_v
-    speed = np.sqrt(np.einsum("knd,knd->kn", v, v))
-    rest = 2.0 * np.maximum(speed - err_v, 0.0) ** 2
-    if any_silent:
-        h_dot = h_dot - 2.0 * radius * growth
-        rest = rest - 2.0 * growth**2 - 2.0 * radius * growth_rate
-        rest = rest - 2.0 * safe_dist * np.where(silent, delta, 2.0 * delta)
-    else:
-        rest = rest - 4.0 * delta * safe_dist
-    c = rest + (s.k1 + s.k2) * h_dot + s.k1 * s.k2 * h
-
-    takes_all = silent | ~fleet.cooperative
-    share = np.where(takes_all, 1.0, s.share)[None] if takes_all.any() else s.share
-    bound = share * c / (2.0 * safe_dist)
-    keeps_course = heard & ~silent & ~fleet.cooperative  # its broadcast acceleration is assumed
-    if keeps_course.any():
-        along = np.einsum("knd,nd->kn", normal, cmd)
-        bound = bound - np.where(keeps_course[None], along, 0.0)
-
-    not_self = own[:, None] != np.arange(n)[None]
-    considered = heard[None] & not_self & (dist - (radius - keep_out_m) <= s.radius_m)
-    return PairRows(normal, bound, considered, np.where(considered, h, np.inf), silent)
+def _fleet_arrays(fleet: Fleet) -> tuple[np.ndarray, ...]:
+    f = fleet
+    return (
+        *(
+            np.ascontiguousarray(a, dtype=float)
+            for a in (f.flat_position, f.flat_velocity, f.position, f.velocity, f.command, f.ages)
+        ),
+        np.ascontiguousarray(f.landed, dtype=np.bool_),
+        np.ascontiguousarray(f.cooperative, dtype=np.bool_),
+    )
 
 
 def silent_reach(

@@ -19,6 +19,7 @@ from companion.control.formation_containment import FleetState
 from companion.control.safety.barrier import Fleet, PairRows, pair_rows
 from companion.control.safety.lag import ActuationModel
 from companion.control.safety.qp import LimitPolytope
+from companion.control.safety.rows_kernel import residuals, summary
 from companion.control.safety.settings import SafetySettings
 from companion.control.settings import CommandLimits
 
@@ -134,34 +135,34 @@ class SafetyFilter:
         own = np.asarray(own, dtype=int)
         nominal = np.asarray(nominal, dtype=float)
         rows = self.rows(own, self.observe(t, state, ages, landed, cooperative))
-        a = -rows.normal
-        violation = np.einsum("knd,kd->kn", a, nominal) - rows.bound
-        violation = np.where(rows.considered, violation, -np.inf)
+        violation = residuals(rows.normal, nominal, rows.bound, rows.considered)
         out = nominal.copy()
         infeasible = np.zeros(len(own), dtype=bool)
         for r in np.flatnonzero((violation > VIOLATION_TOL).any(axis=1)):
             keep = rows.considered[r]
+            a = -rows.normal[r, keep]
             speed = float(np.linalg.norm(state.velocity[own[r]]))
             reference = nominal[r] + self._detour(rows.normal[r], violation[r], speed)
-            u = self.polytope.solve(reference, a[r, keep], rows.bound[r, keep])
+            u = self.polytope.solve(reference, a, rows.bound[r, keep])
             if u is None:
                 infeasible[r] = True
-                u = self.polytope.least_violation(reference, a[r, keep], rows.bound[r, keep])
+                u = self.polytope.least_violation(reference, a, rows.bound[r, keep])
             if u is None:  # not expected: the relaxed problem is always feasible
                 worst = int(np.argmax(violation[r]))
                 u = self.polytope.longest_along(rows.normal[r, worst])
             out[r] = u
-        residual = np.einsum("knd,kd->kn", a, out) - rows.bound
-        active = rows.considered & (residual >= -ACTIVE_TOL)
-        correction = np.linalg.norm(out - nominal, axis=1)
+        residual = residuals(rows.normal, out, rows.bound, rows.considered)
+        correction, active, min_h, considered = summary(
+            out, nominal, rows.h, rows.considered, residual, ACTIVE_TOL
+        )
         info = SafetyInfo(
             t=float(t),
             intervened=correction > 0.0,
             correction=correction,
             active=active,
             infeasible=infeasible,
-            min_h=rows.h.min(axis=1) if rows.h.shape[1] else np.full(len(own), np.inf),
-            considered=rows.considered.sum(axis=1),
+            min_h=min_h,
+            considered=considered,
             silent=rows.silent,
         )
         return out, info

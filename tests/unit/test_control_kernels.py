@@ -1,0 +1,100 @@
+"""The compiled control kernels compute what the numpy code they replaced computed, bit for bit.
+
+Random fleets of every kind the filter meets (fresh and aged states, silent, landed and
+non-cooperating vehicles, corrupt commands, coincident centres), against the numpy form kept in
+tests/reference/. Bitwise: run records stay byte-identical across the change (issue 11).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.control.safety import SafetySettings
+from companion.control.safety.barrier import Fleet, pair_rows, silent_reach
+from companion.control.safety.rows_kernel import silent_reach_one
+from tests.reference import safety_numpy
+
+
+def same(a, b) -> bool:
+    """Equal values, NaNs in the same places and the same signs of zero (a NaN's sign aside)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or not np.array_equal(a, b, equal_nan=True):
+        return False
+    if a.dtype == bool:
+        return True
+    numbers = ~np.isnan(a)
+    return bool(np.array_equal(np.signbit(a[numbers]), np.signbit(b[numbers])))
+
+
+def _fleet(rng, n: int, kind: str) -> Fleet:
+    spread = rng.choice([0.3, 2.0, 8.0])
+    p = rng.normal(0.0, spread, (n, 3))
+    v = rng.normal(0.0, 1.0, (n, 3))
+    cmd = rng.normal(0.0, 2.0, (n, 3))
+    ages = np.zeros(n)
+    landed = np.zeros(n, dtype=bool)
+    coop = np.ones(n, dtype=bool)
+    if kind in ("aged", "silent", "mixed"):
+        ages = rng.uniform(0.0, 0.1, n) * (rng.random(n) < 0.7)
+    if kind in ("silent", "mixed"):
+        ages[rng.random(n) < 0.4] = rng.uniform(0.5, 3.0)
+    if kind == "mixed":
+        landed = rng.random(n) < 0.2
+        coop = rng.random(n) < 0.6
+        if n > 2:
+            p[1] = p[0]  # coincident centres
+            cmd[2, rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+            ages[-1] = rng.choice([np.nan, np.inf, 0.05])
+            v[-2, 0] = np.nan
+    flat_p = p + 0.08 * v
+    flat_v = v + 0.08 * rng.normal(0.0, 1.0, (n, 3))
+    return Fleet(flat_p, flat_v, p, v, cmd, ages, landed, coop)
+
+
+KINDS = ("fresh", "aged", "silent", "mixed")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("stops", [True, False])
+def test_pair_rows_kernel_equals_numpy_form(kind, stops):
+    rng = np.random.default_rng(KINDS.index(kind) * 2 + stops)
+    settings = dataclasses.replace(SafetySettings(), silent_stops=stops)
+    for trial in range(150):
+        n = int(rng.integers(1, 12))
+        fleet = _fleet(rng, n, kind)
+        own = (
+            np.arange(n)
+            if trial % 2
+            else rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False)
+        )
+        change = float(rng.choice([0.0, 8.0]))
+        got = pair_rows(settings, 0.25, change, own, fleet)
+        want = safety_numpy.pair_rows(settings, 0.25, change, own, fleet)
+        for name in ("normal", "bound", "considered", "h", "silent"):
+            assert same(getattr(got, name), getattr(want, name)), (kind, trial, name)
+
+
+def test_silent_reach_kernel_equals_numpy_form():
+    rng = np.random.default_rng(5)
+    for stops in (True, False):
+        s = dataclasses.replace(SafetySettings(), silent_stops=stops)
+        ages = np.concatenate([rng.uniform(0.0, 6.0, 300), [0.0, s.silent_loss_timeout_s]])
+        speed = rng.uniform(0.0, 8.0, len(ages))
+        command = rng.uniform(0.0, 8.0, len(ages))
+        want = silent_reach(s, ages, speed, command)
+        for j in range(len(ages)):
+            got = silent_reach_one(
+                ages[j],
+                speed[j],
+                command[j],
+                s.silent_speed_m_s,
+                stops,
+                s.silent_loss_timeout_s,
+                s.silent_brake_m_s2,
+                s.silent_hold_m,
+                s.disturbance_m_s2,
+            )
+            assert all(same(g, w[j]) for g, w in zip(got, want, strict=True)), j
