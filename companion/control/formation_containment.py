@@ -18,6 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.graph import InteractionGraph
+from companion.control.law_kernel import (
+    command,
+    containment_errors,
+    follower_rows,
+    leader_rows,
+    sliding_variable,
+    stack,
+)
 from companion.control.limits import CommandLimiter
 from companion.control.mission import Mission
 from companion.control.settings import (
@@ -27,6 +35,16 @@ from companion.control.settings import (
 )
 from companion.control.sliding import SlidingLaw, make_law
 from companion.frames import wrap
+
+_NO_ROWS = np.zeros((0, 4))
+"""An empty (0, 4) block for the kernels' unused inputs."""
+
+
+def ref_arrays(ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A :class:`~companion.control.mission.Reference`'s (m, 4) arrays, contiguous floats."""
+    return tuple(
+        np.ascontiguousarray(a, dtype=float) for a in (ref.position, ref.velocity, ref.acceleration)
+    )
 
 
 @dataclass
@@ -158,13 +176,9 @@ class FormationContainmentController:
         """
         lead, fol, w = self._leaders, self._followers, self._w
         desired = w @ xi[lead]
-        yaw_lead = xi[lead, 3]
-        yaw_ref = yaw_lead[self._yaw_reference]
-        spread = wrap(yaw_lead[None, :] - yaw_ref[:, None])
-        desired[:, 3] = wrap(yaw_ref + (w * spread).sum(axis=1))
-        e = desired - xi[fol]
-        e[:, 3] = wrap(e[:, 3])
-        e_dot = w @ xi_dot[lead] - xi_dot[fol]
+        e, e_dot = containment_errors(
+            desired, w @ xi_dot[lead], xi, xi_dot, lead, fol, w, self._yaw_reference
+        )
         return desired, e, e_dot
 
     def at_containment_points(self, state: FleetState, vehicles) -> FleetState:
@@ -197,55 +211,55 @@ class FormationContainmentController:
     # -- one control step --------------------------------------------------------------------
 
     def step(self, t: float, state: FleetState, dt: float) -> ControlOutput:
-        n = len(state.yaw)
-        xi = np.empty((n, 4))
-        xi[:, :3] = state.position
-        xi[:, 3] = state.yaw
-        xi_dot = np.empty((n, 4))
-        xi_dot[:, :3] = state.velocity
-        xi_dot[:, 3] = state.yaw_rate
-        desired, error, surface, surface_dot, feedforward = np.zeros((5, len(self.agents), 4))
-
+        xi, xi_dot = stack(state.position, state.yaw, state.velocity, state.yaw_rate)
+        rows = np.zeros((5, len(self.agents), 4))  # desired, error, surface, surface', feedforward
         lr = self._leader_rows
         if len(lr):
             ref = self.mission.leader_references(t)
-            slot, who = self._leader_slot, self._leader_agents
-            e = ref.position[slot] - xi[who]
-            e[:, 3] = wrap(e[:, 3])
-            desired[lr] = ref.position[slot]
-            error[lr] = e
-            surface[lr] = e
-            surface_dot[lr] = ref.velocity[slot] - xi_dot[who]
-            feedforward[lr] = ref.acceleration[slot]
-
+            leader_rows(
+                rows, lr, self._leader_slot, self._leader_agents, *ref_arrays(ref), xi, xi_dot
+            )
         fr = self._follower_rows
+        coupling = _NO_ROWS
         if len(fr):
             xi_dc, e_c, e_c_dot = self.containment(xi, xi_dot)
-            slot = self._follower_slot
-            desired[fr] = xi_dc[slot]
-            error[fr] = e_c[slot]
-            surface[fr] = self._surface_map @ e_c  # (I + L_N) rows, or identity rows
-            surface_dot[fr] = self._surface_map @ e_c_dot
+            acc_dc = _NO_ROWS
             if self._use_broadcast:
                 acc_dc = self._w @ state.acceleration[self._leaders]  # xi''_dc of every follower
-                feedforward[fr] = acc_dc[slot]
-
-        lam = self.lam
-        sigma = surface_dot + lam * surface
+                if self._avoid:
+                    coupling = self._a_ff @ (acc_dc - state.acceleration[self._followers])
+            surface_map = self._surface_map  # (I + L_N) rows, or identity rows
+            follower_rows(
+                rows,
+                fr,
+                self._follower_slot,
+                xi_dc,
+                e_c,
+                surface_map @ e_c,
+                surface_map @ e_c_dot,
+                acc_dc,
+                self._use_broadcast,
+            )
+        desired, error, surface, surface_dot, feedforward = rows
+        sigma = sliding_variable(surface, surface_dot, self.lam)
         u = self.law.output(sigma)
-        command = feedforward + lam * surface_dot - u
-        if len(fr) and self._avoid:
-            correction = lam * surface_dot[fr] - u[fr]
-            if self._use_broadcast:
-                correction -= self._a_ff @ (acc_dc - state.acceleration[self._followers])
-            command[fr] = feedforward[fr] + correction / self._scale
-
-        command, yaw_rate, saturated = self.limiter.apply(command, state.yaw_rate[self.agents], dt)
+        raw = command(
+            feedforward,
+            surface_dot,
+            u,
+            self.lam,
+            fr,
+            coupling,
+            self._scale,
+            bool(len(fr) and self._avoid),
+            self._use_broadcast,
+        )
+        out, yaw_rate, saturated = self.limiter.apply(raw, state.yaw_rate[self.agents], dt)
         self.law.update(sigma, dt, saturated)
         return ControlOutput(
-            acceleration=command[:, :3],
+            acceleration=out[:, :3],
             yaw_rate=yaw_rate,
-            command=command,
+            command=out,
             desired=desired,
             error=error,
             surface_error=surface,

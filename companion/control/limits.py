@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from companion.control.law_kernel import limit
 from companion.control.settings import CommandLimits
 
 
@@ -21,6 +22,15 @@ class CommandLimiter:
         self.limits = limits
         self._yaw_rate = np.zeros(agents)
         self._primed = np.zeros(agents, dtype=bool)
+        self._bounds = np.array(
+            [
+                limits.max_acc_xy_m_s2,
+                limits.max_acc_up_m_s2,
+                limits.max_acc_down_m_s2,
+                limits.max_yaw_acc_rad_s2,
+                limits.max_yaw_rate_rad_s,
+            ]
+        )
 
     def reset(self, rows: np.ndarray | None = None) -> None:
         """Forget the yaw-rate integrator (e.g. after the autopilot left offboard)."""
@@ -30,33 +40,18 @@ class CommandLimiter:
             self._primed[rows] = False
 
     def apply(self, command: np.ndarray, measured_yaw_rate: np.ndarray, dt: float):
-        """-> (saturated command (k, 4), yaw-rate setpoint (k,), saturated mask (k, 4))."""
-        lim = self.limits
-        out = np.array(command, dtype=float)
-        saturated = np.zeros(out.shape, dtype=bool)
-        # Anything non-finite (a NaN neighbour state, say) becomes "hover, hold yaw rate".
-        bad = ~np.isfinite(out)
-        if bad.any():
-            out[bad] = 0.0
-            saturated |= bad.any(axis=1, keepdims=True)
+        """-> (saturated command (k, 4), yaw-rate setpoint (k,), saturated mask (k, 4)).
 
-        horizontal = np.hypot(out[:, 0], out[:, 1])
-        over = horizontal > lim.max_acc_xy_m_s2
-        if over.any():
-            out[over, :2] *= (lim.max_acc_xy_m_s2 / horizontal[over])[:, None]
-            saturated[over, :2] = True
-        az = np.minimum(np.maximum(out[:, 2], -lim.max_acc_down_m_s2), lim.max_acc_up_m_s2)
-        saturated[:, 2] |= az != out[:, 2]
-        out[:, 2] = az
-        yaw_acc = np.minimum(np.maximum(out[:, 3], -lim.max_yaw_acc_rad_s2), lim.max_yaw_acc_rad_s2)
-        saturated[:, 3] |= yaw_acc != out[:, 3]
-        out[:, 3] = yaw_acc
-
-        start = ~self._primed & np.isfinite(measured_yaw_rate)
-        self._yaw_rate[start] = measured_yaw_rate[start]
-        self._primed |= start
-        rate = self._yaw_rate + dt * yaw_acc
-        clipped = np.minimum(np.maximum(rate, -lim.max_yaw_rate_rad_s), lim.max_yaw_rate_rad_s)
-        saturated[:, 3] |= clipped != rate
-        self._yaw_rate = np.where(np.isfinite(clipped), clipped, 0.0)
+        Anything non-finite (a NaN neighbour state, say) becomes "hover, hold yaw rate" and
+        marks its row saturated; the horizontal norm, the vertical bounds, the yaw acceleration
+        and the integrated yaw rate are clipped (compiled: :func:`.law_kernel.limit`).
+        """
+        out, saturated = limit(
+            np.ascontiguousarray(command, dtype=float),
+            self._yaw_rate,
+            self._primed,
+            np.ascontiguousarray(measured_yaw_rate, dtype=float),
+            float(dt),
+            self._bounds,
+        )
         return out, self._yaw_rate.copy(), saturated

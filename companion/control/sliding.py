@@ -17,6 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
+from companion.control.law_kernel import sgasmc_output, sgasmc_update
 from companion.control.settings import (
     AsmcGains,
     ControllerKind,
@@ -62,17 +63,20 @@ class Sgasmc:
     def __init__(self, gains: SgasmcGains, shape: tuple[int, int]) -> None:
         self._sqrt_alpha = np.sqrt(gains.alpha)
         self._sqrt_beta = np.sqrt(gains.beta)
-        self.gains = np.full(shape, gains.k0)
+        self.gains = np.full(shape, float(gains.k0))
 
     def output(self, sigma: np.ndarray) -> np.ndarray:
-        k = self.gains
-        return -2.0 * k * signed_sqrt(sigma) - 0.5 * k * k * sigma
+        return sgasmc_output(self.gains, np.ascontiguousarray(sigma, dtype=float))
 
     def update(self, sigma: np.ndarray, dt: float, freeze: np.ndarray) -> None:
-        k = self.gains
-        k_dot = self._sqrt_alpha * np.sqrt(np.abs(sigma)) - self._sqrt_beta * k * k
-        k_dot = np.where(freeze, np.minimum(k_dot, 0.0), k_dot)
-        np.maximum(k + dt * _finite_or_zero(k_dot), 0.0, out=k)
+        sgasmc_update(
+            self.gains,
+            np.ascontiguousarray(sigma, dtype=float),
+            float(dt),
+            np.ascontiguousarray(freeze, dtype=np.bool_),
+            float(self._sqrt_alpha),
+            float(self._sqrt_beta),
+        )
 
 
 class Asmc:

@@ -1,4 +1,4 @@
-"""The numpy form of the barrier rows as it was before the compiled kernel (issue 11): the oracle.
+"""The numpy form before issue 11's kernels: the oracle of tests/unit/test_control_kernels.py.
 
 tests/unit/test_control_kernels.py checks the kernel against it bit for bit, and
 tests/bench/bench_safety.py times it beside the kernel. The original module docstring follows.

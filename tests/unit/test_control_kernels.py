@@ -98,3 +98,67 @@ def test_silent_reach_kernel_equals_numpy_form():
                 s.disturbance_m_s2,
             )
             assert all(same(g, w[j]) for g, w in zip(got, want, strict=True)), j
+
+
+def _fleets():
+    import tomllib
+
+    from companion.config import load_fleet_config, parse_fleet_config
+    from sitl_bridge.fleet.generator import generate
+    from tests.conftest import PAPER
+
+    yield "paper", load_fleet_config(PAPER)
+    yield "generated-40", parse_fleet_config(tomllib.loads(generate(10, 30)))
+
+
+def _random_state(rng, cfg, t):
+    from companion.control.formation_containment import FleetState
+
+    n = len(cfg.vehicles)
+    state = FleetState.zeros(n)
+    state.position[:] = [v.initial[:3] for v in cfg.vehicles]
+    state.position += rng.normal(0.0, rng.choice([0.05, 1.0]), (n, 3))
+    state.velocity[:] = rng.normal(0.0, 1.0, (n, 3))
+    state.yaw[:] = rng.uniform(-4.0, 4.0, n)
+    state.yaw_rate[:] = rng.normal(0.0, 1.0, n)
+    state.acceleration[:] = rng.normal(0.0, 3.0, (n, 4))
+    if rng.random() < 0.1:
+        state.position[rng.integers(n), rng.integers(3)] = np.nan
+    return state
+
+
+@pytest.mark.parametrize("avoid", [True, False])
+@pytest.mark.parametrize("feedforward", ["broadcast", "ignore"])
+def test_controller_kernels_equal_numpy_form(avoid, feedforward):
+    """Whole fleets and single companions (a leader, a follower): the same outputs, bit for bit,
+    over a closed run of steps (the adaptive gains and yaw-rate integrators carry over)."""
+    from companion.config import build_graph, build_mission
+    from companion.control.formation_containment import FormationContainmentController
+    from companion.control.settings import NeighbourFeedforward
+    from tests.reference.formation_containment_numpy import (
+        FormationContainmentController as Reference,
+    )
+
+    rng = np.random.default_rng(11 + avoid + 2 * (feedforward == "broadcast"))
+    for _, cfg in _fleets():
+        section = dataclasses.replace(
+            cfg.controller,
+            collision_avoidance=avoid,
+            neighbour_feedforward=NeighbourFeedforward(feedforward),
+        )
+        graph, mission = build_graph(cfg), build_mission(cfg)
+        follower = int(graph.follower_index[0])
+        for agents in (
+            None,
+            [follower],
+            [int(graph.leader_index[0])],
+            [int(graph.leader_index[-1]), follower],
+        ):
+            new = FormationContainmentController(graph, mission, section, agents=agents)
+            old = Reference(graph, mission, section, agents=agents)
+            for k in range(40):
+                t = float(rng.uniform(0.0, mission.duration_s)) if k % 10 == 0 else 0.01 * k
+                state = _random_state(rng, cfg, t)
+                got, want = new.step(t, state, 0.01), old.step(t, state.copy(), 0.01)
+                for name in vars(want):
+                    assert same(getattr(got, name), getattr(want, name)), (agents, k, name)
