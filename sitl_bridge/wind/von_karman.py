@@ -21,9 +21,10 @@ from typing import Literal
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
+from numba import njit
 from numpy.typing import NDArray
 
+from sitl_bridge.jit import JIT
 from sitl_bridge.wind.mil_spec import TurbulenceParameters
 
 FloatArray = NDArray[np.float64]
@@ -208,8 +209,10 @@ def generate(
 ) -> FloatArray:
     """``n_samples`` gust values one step apart, starting in the stationary distribution.
 
-    Vectorised: in the eigenbasis of A each mode is a first-order recursion, which
-    ``scipy.signal.lfilter`` runs in C; the result is the same recursion z' = Φ z + F e.
+    In the eigenbasis of A each mode is a first-order recursion, run compiled
+    (:func:`_first_order`, the arithmetic of ``scipy.signal.lfilter([1], [1, -mu])`` without
+    importing scipy.signal, 1.7 s of every ``fleet sim``); the result is the recursion
+    z' = Φ z + F e.
     ``standard_noise`` (shape (m, n_samples - 1), N(0, 1)) and ``initial_state`` replace the
     draws from ``rng``, so a test can drive several step sizes with common random numbers.
     """
@@ -240,11 +243,21 @@ def generate(
     for i, mu in enumerate(gains):
         zi[0] = modal_z0[i]
         if n_samples > 1:
-            zi[1:], _ = scipy.signal.lfilter(
-                [1.0], [1.0, -mu], modal_noise[i], zi=[mu * modal_z0[i]]
-            )
+            zi[1:] = _first_order(np.ascontiguousarray(modal_noise[i]), mu, mu * modal_z0[i])
         y += out_gain[i] * zi
     return np.ascontiguousarray(y.real)
+
+
+@njit(**JIT)
+def _first_order(x, mu, state):
+    """y[k] = x[k] + mu y[k-1] from ``state`` = mu y[-1], as lfilter's transposed direct form
+    II computes it for b = [1], a = [1, -mu]: y = z + 1 x, then z = 0 x - (-mu) y."""
+    y = np.empty_like(x)
+    z = state
+    for k in range(len(x)):
+        y[k] = z + 1.0 * x[k]
+        z = x[k] * 0.0 - y[k] * -mu
+    return y
 
 
 def spatial_response(f: FormingFilter, wavenumber: FloatArray) -> ComplexArray:

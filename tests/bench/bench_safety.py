@@ -94,4 +94,5 @@ def test_sweep_throughput_with_one_and_two_workers(tmp_path):
             f"fleet sweep, {runs} runs of {result['draws']['duration_s']:g} s (paper fleet, 3 "
             f"arms), {workers} worker(s): {s['runs_per_minute']:5.1f} runs/min "
             f"({s['wall_time_s']:.1f} s including cluster start-up)"
+            + ("; baseline 107 (issue 11), goal >= 400 with 2 workers" if workers == 2 else "")
         )

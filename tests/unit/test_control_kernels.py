@@ -162,3 +162,43 @@ def test_controller_kernels_equal_numpy_form(avoid, feedforward):
                 got, want = new.step(t, state, 0.01), old.step(t, state.copy(), 0.01)
                 for name in vars(want):
                     assert same(getattr(got, name), getattr(want, name)), (agents, k, name)
+
+
+def test_wind_recursion_equals_lfilter():
+    """The compiled first-order recursion of the wind generator is scipy's lfilter, bit for bit."""
+    import scipy.signal
+
+    from sitl_bridge.wind.von_karman import _first_order
+
+    rng = np.random.default_rng(3)
+    for mu in (0.0, 0.5, 0.98, 0.999999, -0.3):
+        x = rng.normal(0.0, 1.0, 5000)
+        z0 = float(rng.normal())
+        want, _ = scipy.signal.lfilter([1.0], [1.0, -mu], x, zi=[mu * z0])
+        assert same(_first_order(x, mu, mu * z0), want)
+
+
+def test_actuation_model_kernels_equal_numpy_form():
+    """Irregular steps, restarts, corrupt commands and a buffer that wraps: the same estimates
+    and predicted states, bit for bit."""
+    from companion.control.safety.lag import ActuationModel
+    from tests.reference.lag_numpy import ActuationModel as Reference
+
+    rng = np.random.default_rng(9)
+    lag, delay = np.array([0.08, 0.08, 0.0]), np.array([0.05, 0.05, 0.03])
+    for n in (1, 8):
+        new, old = ActuationModel(lag, delay), Reference(lag, delay)
+        t = 0.0
+        for k in range(700):
+            t += float(rng.choice([0.01, 0.01, 0.02, 0.013]))
+            if k == 400:
+                t -= 1.0  # time ran back: both restart
+            u = rng.normal(0.0, 3.0, (n, 3))
+            if rng.random() < 0.05:
+                u[0, 1] = np.nan
+            new.update(t, u)
+            old.update(t, u)
+            assert same(new.estimate, old.estimate), k
+            p, v = rng.normal(0.0, 1.0, (n, 3)), rng.normal(0.0, 1.0, (n, 3))
+            for a, b in zip(new.predicted_state(p, v), old.predicted_state(p, v), strict=True):
+                assert same(a, b), k
