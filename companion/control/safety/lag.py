@@ -14,6 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from companion.control.safety.lag_kernel import (
+    count_at_or_before,
+    finite_commands,
+    lag_step,
+    predicted,
+)
+
 TIME_TOL = 1e-9
 """Times this close count as equal (step times are sums of floats)."""
 RING = 256
@@ -44,7 +51,7 @@ class ActuationModel:
 
     def update(self, t: float, commands: np.ndarray) -> None:
         """Advance to ``t``; ``commands`` (N, 3): what each vehicle sent since the last update."""
-        u = np.where(np.isfinite(commands), commands, 0.0)
+        u = finite_commands(commands)
         if self.estimate is None or self.estimate.shape != u.shape or t < self._t:
             self.estimate = u.copy()
             self._start_buf = np.zeros(RING)
@@ -54,7 +61,7 @@ class ActuationModel:
             self._t = float(t)
             return
         horizon = self._t - float(self.delay.max())  # the oldest moment still needed below
-        drop = int(np.searchsorted(self._starts, horizon + TIME_TOL, side="right")) - 1
+        drop = count_at_or_before(self._starts, horizon + TIME_TOL) - 1
         self._lo += max(0, drop)
         if self._hi == len(self._start_buf):  # full: move the live window to the front
             live = self._hi - self._lo
@@ -66,9 +73,11 @@ class ActuationModel:
             self._lo, self._hi = 0, live
         self._start_buf[self._hi], self._command_buf[self._hi] = self._t, u
         self._hi += 1
-        delayed = self._active_at(self._t - self.delay)  # (N, 3) what reached the autopilot
+        # What reached the autopilot a dead time ago drives the lag.
         gain = self._gain(t - self._t)
-        self.estimate = self.estimate + gain * (delayed - self.estimate)
+        self.estimate = lag_step(
+            self.estimate, self._starts, self._commands, self._t, self.delay, gain, TIME_TOL
+        )
         self._t = float(t)
 
     @property
@@ -89,28 +98,20 @@ class ActuationModel:
             self._gain_dt = dt
         return self._gain_value
 
-    def _active_at(self, times: np.ndarray) -> np.ndarray:
-        """(N, 3) the command in force at ``times`` (one per axis)."""
-        starts = self._starts  # a command starting at a time (within rounding) is in force then
-        index = np.searchsorted(starts, times + TIME_TOL, side="right") - 1
-        index = np.clip(index, 0, len(starts) - 1)
-        return self._commands[index, :, np.arange(3)].T  # (3, N) -> (N, 3)
-
     def predicted_state(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
-        """(y, y') of every vehicle theta ahead, from the commands already in the pipe."""
-        lag, delay = self.lag, self.delay
+        """(y, y') of every vehicle theta ahead, from the commands already in the pipe.
+
+        y = p + T v, y' = v + T a, then each past command adds what it still has to act:
+        a command sent at s acts at s + theta, i.e. for the last (t - s) of the horizon.
+        """
         acc = self.estimate if self.estimate is not None else np.zeros_like(velocity)
-        y = position + lag * velocity
-        y_dot = velocity + lag * acc
-        if not len(self._starts) or not delay.any():
-            return y, y_dot
-        starts = self._starts
-        ends = np.append(starts[1:], self._t)
-        lo = np.maximum(starts[:, None], self._t - delay[None, :])  # (H, 3)
-        hi = np.maximum(ends[:, None], lo)
-        width = hi - lo  # time each past command still has to act, per axis
-        # A command sent at s acts at s + theta, i.e. for the last (t - s) of the horizon.
-        moment = 0.5 * ((self._t - lo) ** 2 - (self._t - hi) ** 2)
-        first = np.einsum("hd,hnd->nd", width, self._commands)
-        second = np.einsum("hd,hnd->nd", moment, self._commands)
-        return y + y_dot * delay + second, y_dot + first
+        return predicted(
+            np.ascontiguousarray(position, dtype=float),
+            np.ascontiguousarray(velocity, dtype=float),
+            np.ascontiguousarray(acc, dtype=float),
+            self.lag,
+            self.delay,
+            self._starts,
+            self._commands,
+            self._t,
+        )

@@ -1,0 +1,118 @@
+"""The numpy form before issue 11's kernels: the oracle of tests/unit/test_control_kernels.py.
+
+The autopilot's acceleration response, and the state that turns it back into a double integrator.
+
+Model per axis: the actual acceleration a follows the command u after a dead time theta through a
+first-order lag T, a' = (u(t - theta) - a) / T. Then y = p + T v obeys y'' = u(t - theta) exactly,
+and its value theta ahead, predicted from the commands already sent during the last theta
+seconds, is a plain double integrator driven by the command chosen now. Barriers on that
+predicted (y, y') see the command act at once, with neither lag nor delay left to cover by
+margins. Actual accelerations are not on the mesh, so :class:`ActuationModel` estimates them for
+every vehicle from the commands it broadcasts (the own vehicle's included), as the autopilot
+responds to them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TIME_TOL = 1e-9
+"""Times this close count as equal (step times are sums of floats)."""
+RING = 256
+"""Commands kept before the buffer is compacted (the live window is delay / step + 1 of them)."""
+
+
+class ActuationModel:
+    """Every vehicle's estimated acceleration and recent commands, advanced once per step."""
+
+    def __init__(self, lag_s: np.ndarray, delay_s: np.ndarray) -> None:
+        self.lag = np.asarray(lag_s, dtype=float)
+        """(3,) first-order time constant T per axis (x, y, z), s."""
+        self.delay = np.asarray(delay_s, dtype=float)
+        """(3,) dead time theta per axis, s."""
+        self.estimate: np.ndarray | None = None
+        """(N, 3) estimated actual accelerations, None before the first update."""
+        self._start_buf = np.zeros(0)  # ring of command start times, oldest first in [lo, hi)
+        self._command_buf = np.zeros((0, 0, 3))
+        self._lo = self._hi = 0
+        self._t = 0.0
+        self._gain_dt = -1.0
+        self._gain_value = np.ones(3)
+
+    def reset(self) -> None:
+        """Forget everything: the next update assumes every vehicle in steady state."""
+        self.estimate = None
+        self._lo = self._hi = 0
+
+    def update(self, t: float, commands: np.ndarray) -> None:
+        """Advance to ``t``; ``commands`` (N, 3): what each vehicle sent since the last update."""
+        u = np.where(np.isfinite(commands), commands, 0.0)
+        if self.estimate is None or self.estimate.shape != u.shape or t < self._t:
+            self.estimate = u.copy()
+            self._start_buf = np.zeros(RING)
+            self._command_buf = np.zeros((RING, *u.shape))
+            self._start_buf[0], self._command_buf[0] = t - float(self.delay.max()) - 1.0, u
+            self._lo, self._hi = 0, 1
+            self._t = float(t)
+            return
+        horizon = self._t - float(self.delay.max())  # the oldest moment still needed below
+        drop = int(np.searchsorted(self._starts, horizon + TIME_TOL, side="right")) - 1
+        self._lo += max(0, drop)
+        if self._hi == len(self._start_buf):  # full: move the live window to the front
+            live = self._hi - self._lo
+            size = len(self._start_buf) * (2 if 2 * live > len(self._start_buf) else 1)
+            starts, commands = np.zeros(size), np.zeros((size, *u.shape))
+            starts[:live] = self._start_buf[self._lo : self._hi]
+            commands[:live] = self._command_buf[self._lo : self._hi]
+            self._start_buf, self._command_buf = starts, commands
+            self._lo, self._hi = 0, live
+        self._start_buf[self._hi], self._command_buf[self._hi] = self._t, u
+        self._hi += 1
+        delayed = self._active_at(self._t - self.delay)  # (N, 3) what reached the autopilot
+        gain = self._gain(t - self._t)
+        self.estimate = self.estimate + gain * (delayed - self.estimate)
+        self._t = float(t)
+
+    @property
+    def _starts(self) -> np.ndarray:
+        return self._start_buf[self._lo : self._hi]
+
+    @property
+    def _commands(self) -> np.ndarray:
+        """(H, N, 3) the commands sent since the oldest moment still needed."""
+        return self._command_buf[self._lo : self._hi]
+
+    def _gain(self, dt: float) -> np.ndarray:
+        """Discrete first-order step over ``dt`` per axis (cached: the step rarely changes)."""
+        if dt != self._gain_dt:
+            lagged = self.lag > 0.0
+            ratio = dt / np.where(lagged, self.lag, 1.0)
+            self._gain_value = np.where(lagged, -np.expm1(-ratio), 1.0)
+            self._gain_dt = dt
+        return self._gain_value
+
+    def _active_at(self, times: np.ndarray) -> np.ndarray:
+        """(N, 3) the command in force at ``times`` (one per axis)."""
+        starts = self._starts  # a command starting at a time (within rounding) is in force then
+        index = np.searchsorted(starts, times + TIME_TOL, side="right") - 1
+        index = np.clip(index, 0, len(starts) - 1)
+        return self._commands[index, :, np.arange(3)].T  # (3, N) -> (N, 3)
+
+    def predicted_state(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
+        """(y, y') of every vehicle theta ahead, from the commands already in the pipe."""
+        lag, delay = self.lag, self.delay
+        acc = self.estimate if self.estimate is not None else np.zeros_like(velocity)
+        y = position + lag * velocity
+        y_dot = velocity + lag * acc
+        if not len(self._starts) or not delay.any():
+            return y, y_dot
+        starts = self._starts
+        ends = np.append(starts[1:], self._t)
+        lo = np.maximum(starts[:, None], self._t - delay[None, :])  # (H, 3)
+        hi = np.maximum(ends[:, None], lo)
+        width = hi - lo  # time each past command still has to act, per axis
+        # A command sent at s acts at s + theta, i.e. for the last (t - s) of the horizon.
+        moment = 0.5 * ((self._t - lo) ** 2 - (self._t - hi) ** 2)
+        first = np.einsum("hd,hnd->nd", width, self._commands)
+        second = np.einsum("hd,hnd->nd", moment, self._commands)
+        return y + y_dot * delay + second, y_dot + first
