@@ -202,3 +202,28 @@ def test_actuation_model_kernels_equal_numpy_form():
             p, v = rng.normal(0.0, 1.0, (n, 3)), rng.normal(0.0, 1.0, (n, 3))
             for a, b in zip(new.predicted_state(p, v), old.predicted_state(p, v), strict=True):
                 assert same(a, b), k
+
+
+def test_safety_filter_equals_numpy_form():
+    """The whole filter step (model, rows, QP, summary) against the numpy form, bit for bit."""
+    from companion.config.schema import CommandLimits
+    from companion.control.formation_containment import FleetState
+    from companion.control.safety import SafetyFilter
+    from tests.reference.filter_numpy import SafetyFilter as Reference
+
+    rng = np.random.default_rng(21)
+    settings, limits = SafetySettings(), CommandLimits()
+    for n, own in ((8, np.arange(8)), (8, np.array([3])), (3, np.array([0, 2]))):
+        new, old = SafetyFilter(settings, limits, 0.2), Reference(settings, limits, 0.2)
+        for k in range(120):
+            state = FleetState.zeros(n)
+            state.position[:] = rng.normal(0.0, 0.5, (n, 3))
+            state.velocity[:] = rng.normal(0.0, 1.0, (n, 3))
+            state.acceleration[:] = rng.normal(0.0, 2.0, (n, 4))
+            ages = rng.uniform(0.0, 0.05, n) * (k % 3 == 0)
+            nominal = rng.uniform(-3.0, 3.0, (len(own), 3))
+            got = new.filter(0.01 * k, own, state, ages, nominal)
+            want = old.filter(0.01 * k, own, state.copy(), ages.copy(), nominal.copy())
+            assert same(got[0], want[0]), k
+            for name in vars(want[1]):
+                assert same(getattr(got[1], name), getattr(want[1], name)), (k, name)

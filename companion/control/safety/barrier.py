@@ -79,7 +79,7 @@ def pair_rows(
     """
     normal, bound, considered, h, silent = pair_kernel(
         np.asarray(own, dtype=np.int64),
-        *_fleet_arrays(fleet),
+        *fleet_arrays(fleet),
         kernel_parameters(settings, keep_out_m, command_change_m_s2),
     )
     return PairRows(normal, bound, considered, h, silent)
@@ -109,7 +109,8 @@ def kernel_parameters(settings: SafetySettings, keep_out_m: float, change: float
     )
 
 
-def _fleet_arrays(fleet: Fleet) -> tuple[np.ndarray, ...]:
+def fleet_arrays(fleet: Fleet) -> tuple[np.ndarray, ...]:
+    """The kernel's view of ``fleet``: contiguous float and bool arrays, in field order."""
     f = fleet
     return (
         *(

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.formation_containment import FleetState
-from companion.control.safety.barrier import Fleet, PairRows, pair_rows
+from companion.control.safety.barrier import Fleet, PairRows, fleet_arrays, kernel_parameters
 from companion.control.safety.lag import ActuationModel
 from companion.control.safety.qp import LimitPolytope
-from companion.control.safety.rows_kernel import residuals, summary
+from companion.control.safety.rows_kernel import pair_kernel, residuals, summary
 from companion.control.safety.settings import SafetySettings
 from companion.control.settings import CommandLimits
 
@@ -74,6 +74,9 @@ class SafetyFilter:
         )
         self.last_fleet: Fleet | None = None
         """The snapshot of the last call (diagnostics and tests)."""
+        self._parameters = kernel_parameters(
+            settings, self.safety_distance_m + settings.margin_m, self.command_change_m_s2
+        )
 
     def reset(self) -> None:
         """Forget the actuation model (after offboard was left, or the fleet restarted)."""
@@ -109,9 +112,8 @@ class SafetyFilter:
 
     def rows(self, own: Sequence[int] | np.ndarray, fleet: Fleet) -> PairRows:
         """The barrier rows of ``own`` against everyone in ``fleet`` (what :meth:`filter` keeps)."""
-        keep_out = self.safety_distance_m + self.settings.margin_m
-        own = np.asarray(own, dtype=int)
-        return pair_rows(self.settings, keep_out, self.command_change_m_s2, own, fleet)
+        own = np.asarray(own, dtype=np.int64)
+        return PairRows(*pair_kernel(own, *fleet_arrays(fleet), self._parameters))
 
     def filter(
         self,
