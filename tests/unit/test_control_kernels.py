@@ -213,12 +213,13 @@ def test_safety_filter_equals_numpy_form():
 
     rng = np.random.default_rng(21)
     settings, limits = SafetySettings(), CommandLimits()
+    corrected = 0
     for n, own in ((8, np.arange(8)), (8, np.array([3])), (3, np.array([0, 2]))):
         new, old = SafetyFilter(settings, limits, 0.2), Reference(settings, limits, 0.2)
         for k in range(120):
             state = FleetState.zeros(n)
             state.position[:] = rng.normal(0.0, 0.5, (n, 3))
-            state.velocity[:] = rng.normal(0.0, 1.0, (n, 3))
+            state.velocity[:] = rng.normal(0.0, 0.1 if k % 2 else 1.0, (n, 3))  # stalled: detours
             state.acceleration[:] = rng.normal(0.0, 2.0, (n, 4))
             ages = rng.uniform(0.0, 0.05, n) * (k % 3 == 0)
             nominal = rng.uniform(-3.0, 3.0, (len(own), 3))
@@ -227,3 +228,5 @@ def test_safety_filter_equals_numpy_form():
             assert same(got[0], want[0]), k
             for name in vars(want[1]):
                 assert same(getattr(got[1], name), getattr(want[1], name)), (k, name)
+            corrected += int(want[1].intervened.sum())
+    assert corrected > 100  # the QP and detour paths ran

@@ -19,7 +19,7 @@ from companion.control.formation_containment import FleetState
 from companion.control.safety.barrier import Fleet, PairRows, fleet_arrays, kernel_parameters
 from companion.control.safety.lag import ActuationModel
 from companion.control.safety.qp import LimitPolytope
-from companion.control.safety.rows_kernel import pair_kernel, residuals, summary
+from companion.control.safety.rows_kernel import detour_push, pair_kernel, residuals, summary
 from companion.control.safety.settings import SafetySettings
 from companion.control.settings import CommandLimits
 
@@ -178,8 +178,4 @@ class SafetyFilter:
         stalled = max(0.0, 1.0 - speed / self.settings.stall_speed_m_s)
         if stalled == 0.0 or self.settings.detour_gain == 0.0:
             return np.zeros(3)
-        blocked = np.where(violation > VIOLATION_TOL, violation, 0.0)  # (N,) m/s^2
-        right = np.stack([normal[:, 1], -normal[:, 0], np.zeros(len(normal))], axis=1)
-        norm = np.linalg.norm(right, axis=1, keepdims=True)
-        right = np.divide(right, norm, out=np.zeros_like(right), where=norm > 1e-9)
-        return stalled * self.settings.detour_gain * (blocked[:, None] * right).sum(axis=0)
+        return stalled * self.settings.detour_gain * detour_push(normal, violation, VIOLATION_TOL)

@@ -225,3 +225,26 @@ def summary(out, nominal, h, considered, residual, active_tol):
             active[r, j] = considered[r, j] and residual[r, j] >= -active_tol
             count[r] += considered[r, j]
     return correction, active, min_h, count
+
+
+@njit(**JIT)
+def detour_push(normal, violation, tol):
+    """sum_j blocked_j right_j: each blocking vehicle's violation along the unit vector right of
+    it (filter._detour before its stall scaling), rows added in order."""
+    n = len(violation)
+    out = np.zeros(3)
+    for j in range(n):
+        b = violation[j] if violation[j] > tol else 0.0
+        r0, r1 = normal[j, 1], -normal[j, 0]
+        norm = math.sqrt((r0 * r0 + r1 * r1) + 0.0 * 0.0)
+        if norm > 1e-9:
+            r0, r1, r2 = r0 / norm, r1 / norm, 0.0 / norm
+        else:
+            r0, r1, r2 = 0.0, 0.0, 0.0
+        if j == 0:
+            out[0], out[1], out[2] = b * r0, b * r1, b * r2
+        else:
+            out[0] += b * r0
+            out[1] += b * r1
+            out[2] += b * r2
+    return out
