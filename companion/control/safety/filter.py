@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.formation_containment import FleetState
-from companion.control.safety.barrier import Fleet, PairRows, pair_rows
+from companion.control.safety.barrier import Fleet, PairRows, fleet_arrays, kernel_parameters
 from companion.control.safety.lag import ActuationModel
 from companion.control.safety.qp import LimitPolytope
+from companion.control.safety.rows_kernel import detour_push, pair_kernel, residuals, summary
 from companion.control.safety.settings import SafetySettings
 from companion.control.settings import CommandLimits
 
@@ -73,6 +74,9 @@ class SafetyFilter:
         )
         self.last_fleet: Fleet | None = None
         """The snapshot of the last call (diagnostics and tests)."""
+        self._parameters = kernel_parameters(
+            settings, self.safety_distance_m + settings.margin_m, self.command_change_m_s2
+        )
 
     def reset(self) -> None:
         """Forget the actuation model (after offboard was left, or the fleet restarted)."""
@@ -108,9 +112,8 @@ class SafetyFilter:
 
     def rows(self, own: Sequence[int] | np.ndarray, fleet: Fleet) -> PairRows:
         """The barrier rows of ``own`` against everyone in ``fleet`` (what :meth:`filter` keeps)."""
-        keep_out = self.safety_distance_m + self.settings.margin_m
-        own = np.asarray(own, dtype=int)
-        return pair_rows(self.settings, keep_out, self.command_change_m_s2, own, fleet)
+        own = np.asarray(own, dtype=np.int64)
+        return PairRows(*pair_kernel(own, *fleet_arrays(fleet), self._parameters))
 
     def filter(
         self,
@@ -134,34 +137,34 @@ class SafetyFilter:
         own = np.asarray(own, dtype=int)
         nominal = np.asarray(nominal, dtype=float)
         rows = self.rows(own, self.observe(t, state, ages, landed, cooperative))
-        a = -rows.normal
-        violation = np.einsum("knd,kd->kn", a, nominal) - rows.bound
-        violation = np.where(rows.considered, violation, -np.inf)
+        violation = residuals(rows.normal, nominal, rows.bound, rows.considered)
         out = nominal.copy()
         infeasible = np.zeros(len(own), dtype=bool)
         for r in np.flatnonzero((violation > VIOLATION_TOL).any(axis=1)):
             keep = rows.considered[r]
+            a = -rows.normal[r, keep]
             speed = float(np.linalg.norm(state.velocity[own[r]]))
             reference = nominal[r] + self._detour(rows.normal[r], violation[r], speed)
-            u = self.polytope.solve(reference, a[r, keep], rows.bound[r, keep])
+            u = self.polytope.solve(reference, a, rows.bound[r, keep])
             if u is None:
                 infeasible[r] = True
-                u = self.polytope.least_violation(reference, a[r, keep], rows.bound[r, keep])
+                u = self.polytope.least_violation(reference, a, rows.bound[r, keep])
             if u is None:  # not expected: the relaxed problem is always feasible
                 worst = int(np.argmax(violation[r]))
                 u = self.polytope.longest_along(rows.normal[r, worst])
             out[r] = u
-        residual = np.einsum("knd,kd->kn", a, out) - rows.bound
-        active = rows.considered & (residual >= -ACTIVE_TOL)
-        correction = np.linalg.norm(out - nominal, axis=1)
+        residual = residuals(rows.normal, out, rows.bound, rows.considered)
+        correction, active, min_h, considered = summary(
+            out, nominal, rows.h, rows.considered, residual, ACTIVE_TOL
+        )
         info = SafetyInfo(
             t=float(t),
             intervened=correction > 0.0,
             correction=correction,
             active=active,
             infeasible=infeasible,
-            min_h=rows.h.min(axis=1) if rows.h.shape[1] else np.full(len(own), np.inf),
-            considered=rows.considered.sum(axis=1),
+            min_h=min_h,
+            considered=considered,
             silent=rows.silent,
         )
         return out, info
@@ -175,8 +178,4 @@ class SafetyFilter:
         stalled = max(0.0, 1.0 - speed / self.settings.stall_speed_m_s)
         if stalled == 0.0 or self.settings.detour_gain == 0.0:
             return np.zeros(3)
-        blocked = np.where(violation > VIOLATION_TOL, violation, 0.0)  # (N,) m/s^2
-        right = np.stack([normal[:, 1], -normal[:, 0], np.zeros(len(normal))], axis=1)
-        norm = np.linalg.norm(right, axis=1, keepdims=True)
-        right = np.divide(right, norm, out=np.zeros_like(right), where=norm > 1e-9)
-        return stalled * self.settings.detour_gain * (blocked[:, None] * right).sum(axis=0)
+        return stalled * self.settings.detour_gain * detour_push(normal, violation, VIOLATION_TOL)
