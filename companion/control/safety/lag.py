@@ -17,6 +17,7 @@ import numpy as np
 from companion.control.safety.lag_kernel import (
     count_at_or_before,
     finite_commands,
+    first_order_gain,
     lag_step,
     predicted,
 )
@@ -92,9 +93,7 @@ class ActuationModel:
     def _gain(self, dt: float) -> np.ndarray:
         """Discrete first-order step over ``dt`` per axis (cached: the step rarely changes)."""
         if dt != self._gain_dt:
-            lagged = self.lag > 0.0
-            ratio = dt / np.where(lagged, self.lag, 1.0)
-            self._gain_value = np.where(lagged, -np.expm1(-ratio), 1.0)
+            self._gain_value = first_order_gain(self.lag, float(dt))
             self._gain_dt = dt
         return self._gain_value
 

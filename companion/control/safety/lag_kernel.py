@@ -83,3 +83,12 @@ def predicted(position, velocity, acc, lag, delay, starts, commands, t):
             y[j, d] = y[j, d] + y_dot[j, d] * delay[d] + second
             y_dot[j, d] = y_dot[j, d] + first
     return y, y_dot
+
+
+@njit(**JIT)
+def first_order_gain(lag, dt):
+    """Discrete first-order step over ``dt`` per axis: 1 - exp(-dt / T), or 1 without a lag."""
+    out = np.empty(3)
+    for d in range(3):
+        out[d] = -np.expm1(-(dt / lag[d])) if lag[d] > 0.0 else 1.0
+    return out
