@@ -142,23 +142,8 @@ def compute_metrics(
     stacked_error = np.linalg.norm(rec.error[..., :3].reshape(len(t), -1), axis=1)
     stacked_command = np.linalg.norm(rec.command[..., :3].reshape(len(t), -1), axis=1)
     min_sep, pair, t_min, events, per_sample = separation(rec, safety_distance_m, airborne_m)
-    follower_ids = np.flatnonzero(followers)
-    fsub = FlightRecord.__new__(FlightRecord)
-    fsub.ids = tuple(rec.ids[i] for i in follower_ids)
-    fsub.position, fsub.t, fsub.count = rec.position[:, follower_ids], rec.t, rec.count
-    follower_sep = (
-        separation(fsub, safety_distance_m, airborne_m)[0]
-        if len(follower_ids) > 1
-        else float("inf")
-    )
-
-    inside = []
-    if followers.any() and leaders.sum() >= 1:
-        step = max(1, round(hull_every_s / max(t[1] - t[0], 1e-9))) if len(t) > 1 else 1
-        for k in np.flatnonzero(steady)[::step]:
-            dist = hull_distance(rec.position[k, followers], rec.position[k, leaders])
-            inside.extend((dist <= HULL_TOLERANCE_M).tolist())
-
+    follower_sep = _follower_separation(rec, followers, safety_distance_m, airborne_m)
+    inside = _hull_samples(rec, leaders, steady, hull_every_s)
     wind_speed = np.linalg.norm(rec.wind, axis=-1)
     return {
         "min_separation_m": _finite_or_none(min_sep),
@@ -186,6 +171,33 @@ def compute_metrics(
         **safety_metrics(rec),
         "min_separation_series": per_sample,  # dropped before JSON; kept for plots
     }
+
+
+def _follower_separation(
+    rec: FlightRecord, followers: np.ndarray, safety_distance_m: float, airborne_m: float
+) -> float:
+    """The smallest separation among the followers alone (inf with fewer than two)."""
+    follower_ids = np.flatnonzero(followers)
+    if len(follower_ids) <= 1:
+        return float("inf")
+    fsub = FlightRecord.__new__(FlightRecord)
+    fsub.ids = tuple(rec.ids[i] for i in follower_ids)
+    fsub.position, fsub.t, fsub.count = rec.position[:, follower_ids], rec.t, rec.count
+    return separation(fsub, safety_distance_m, airborne_m)[0]
+
+
+def _hull_samples(
+    rec: FlightRecord, leaders: np.ndarray, steady: np.ndarray, every_s: float
+) -> list[bool]:
+    """Whether each follower is inside the leaders' hull, every ``every_s`` of the steady part."""
+    followers, t = ~leaders, rec.t
+    inside: list[bool] = []
+    if followers.any() and leaders.sum() >= 1:
+        step = max(1, round(every_s / max(t[1] - t[0], 1e-9))) if len(t) > 1 else 1
+        for k in np.flatnonzero(steady)[::step]:
+            dist = hull_distance(rec.position[k, followers], rec.position[k, leaders])
+            inside.extend((dist <= HULL_TOLERANCE_M).tolist())
+    return inside
 
 
 def _finite_or_none(x: float):
