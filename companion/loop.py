@@ -127,6 +127,7 @@ class ControlLoop:
         self._landed = np.zeros(n_vehicles, dtype=bool)
         self._cooperative = np.zeros(n_vehicles, dtype=bool)
         self.pipeline = ControlStep(controller, safety, check=True)
+        self.pipeline.warm_up(n_vehicles, self.dt)
         self._limits = controller.section.limits
         self._drag = controller.section.drag_per_s
         self._last_desired: np.ndarray | None = None

@@ -16,6 +16,7 @@ pipeline, batched over the controlled agents:
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -135,3 +136,17 @@ class ControlStep:
         command = output.command.copy()
         command[:, :3] = acceleration
         return StepResult(output, acceleration, yaw_rate, command, info, replaced)
+
+    def warm_up(self, n_vehicles: int, dt: float) -> None:
+        """Run the law (nominal and hold) and the filter once on copies, so their numba kernels
+        compile now and not on the first flying tick: an uncached compile takes seconds, which a
+        lockstep bridge punishes by detaching the companion and a real vehicle would spend on
+        its last command. The law's adaptive state and the filter's model are left untouched."""
+        pipeline = copy.deepcopy(self)
+        state = FleetState.zeros(n_vehicles)
+        state.position[:, 0] = 10.0 * np.arange(n_vehicles)  # apart: nothing to avoid
+        ages = np.zeros(n_vehicles)
+        out = pipeline.law(0.0, state, dt)
+        pipeline.command(0.0, out, state, ages)
+        held = pipeline.law(dt, state, dt, hold=np.zeros((len(pipeline.controller.agents), 4)))
+        pipeline.command(dt, held, state, ages, landed=np.zeros(n_vehicles, dtype=bool))

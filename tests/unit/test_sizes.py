@@ -22,7 +22,6 @@ ALLOWED_MODULES: dict[str, int] = {}
 # owns it this session; JIT a numba kernel, to split into jitted helpers with the lockstep
 # states.csv byte-identical.
 ALLOWED_FUNCTIONS: dict[str, int] = {
-    "sitl_bridge/fleet/metrics.py::compute_metrics": 70,  # SPEED
     "sitl_bridge/flight_control/position.py::position_velocity_control": 63,  # JIT
     "sitl_bridge/vehicle/dynamics.py::state_derivative": 66,  # JIT
     "sitl_bridge/vehicle/kernel.py::fleet_step": 66,  # JIT
