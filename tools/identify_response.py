@@ -102,19 +102,29 @@ def fly(link, step: float, log) -> None:
         extra = np.zeros(3)
         if t > 8.0:
             started = started or now
-            elapsed, acc = now - started, 0.0
-            for duration, value in phases:
-                if elapsed < acc + duration:
-                    extra = value
-                    break
-                acc += duration
-            else:
+            extra = _doublet(phases, now - started)
+            if extra is None:
                 break
         cmd = np.clip(a + extra, -4.0, 4.0)
         _send(link, enu_to_ned(cmd), state["boot"])
         log.write(f"{now:.4f},{cmd[0]:.5g},{cmd[1]:.5g},{cmd[2]:.5g}\n")
         next_tick += 1.0 / RATE_HZ
         time.sleep(max(0.0, next_tick - time.monotonic()))
+    _land(link)
+
+
+def _doublet(phases, elapsed: float):
+    """The schedule's extra acceleration ``elapsed`` s into it; None once it has ended."""
+    start = 0.0
+    for duration, value in phases:
+        if elapsed < start + duration:
+            return value
+        start += duration
+    return None
+
+
+def _land(link) -> None:
+    """Hand over to PX4's LAND and wait (up to 40 s) until it disarms."""
     link.mav.command_long_send(link.target_system, 1, 21, 0, 0, 0, 0, math.nan, 0, 0, 0)
     t_land = time.monotonic()
     while time.monotonic() - t_land < 40:

@@ -103,23 +103,12 @@ def acceleration_to_thrust(ax, ay, az, hover, thr_min, thr_max, tilt_max, g):
 
 
 @njit(**JIT)
-def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt, hover, tilt_max):
-    """One 100 Hz update of the PX4-like cascade; returns the normalised thrust vector (ENU).
-
-    ``hover`` and ``tilt_max`` are the hover thrust and tilt limit of the take-off state
-    (MPC_THR_HOVER and MPC_TILTMAX_LND below flight, the estimate and MPC_TILTMAX_AIR in it).
-
-    ``sp`` must be complete (see :func:`setpoint_is_complete`). ``acc_meas`` is the low-passed
-    measured acceleration (PX4 differentiates velocity on the measurement, never the error).
-    ``vel_int`` (3, acceleration units) is updated in place with anti-windup: frozen on axes
-    without a velocity setpoint; vertically frozen while the thrust saturates in the direction
-    of the error and bounded by g (as PX4); horizontally by back-calculation from the part of
-    the demand that the tilt/thrust limits cut off.
-    """
+def _limited_velocity_setpoint(sp, pos, fp):
+    """The velocity setpoint from the position error (or as given), within PX4's limits:
+    horizontal speed MPC_XY_VEL_MAX (by norm when both axes are set), MPC_Z_VEL_MAX_UP/DN."""
     vsx = _velocity_setpoint(sp[SP_POS], sp[SP_VEL], pos[0], fp[COL_XY_P])
     vsy = _velocity_setpoint(sp[SP_POS + 1], sp[SP_VEL + 1], pos[1], fp[COL_XY_P])
     vsz = _velocity_setpoint(sp[SP_POS + 2], sp[SP_VEL + 2], pos[2], fp[COL_Z_P])
-
     vxy_max = fp[COL_XY_VEL_MAX]
     if math.isfinite(vsx) and math.isfinite(vsy):
         speed = math.sqrt(vsx * vsx + vsy * vsy)
@@ -133,7 +122,24 @@ def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt, hover,
             vsy = min(max(vsy, -vxy_max), vxy_max)
     if math.isfinite(vsz):
         vsz = min(max(vsz, -fp[COL_Z_VEL_MAX_DOWN]), fp[COL_Z_VEL_MAX_UP])
+    return vsx, vsy, vsz
 
+
+@njit(**JIT)
+def position_velocity_control(sp, pos, vel, acc_meas, fp, vel_int, g, dt, hover, tilt_max):
+    """One 100 Hz update of the PX4-like cascade; returns the normalised thrust vector (ENU).
+
+    ``hover`` and ``tilt_max`` are the hover thrust and tilt limit of the take-off state
+    (MPC_THR_HOVER and MPC_TILTMAX_LND below flight, the estimate and MPC_TILTMAX_AIR in it).
+
+    ``sp`` must be complete (see :func:`setpoint_is_complete`). ``acc_meas`` is the low-passed
+    measured acceleration (PX4 differentiates velocity on the measurement, never the error).
+    ``vel_int`` (3, acceleration units) is updated in place with anti-windup: frozen on axes
+    without a velocity setpoint; vertically frozen while the thrust saturates in the direction
+    of the error and bounded by g (as PX4); horizontally by back-calculation from the part of
+    the demand that the tilt/thrust limits cut off.
+    """
+    vsx, vsy, vsz = _limited_velocity_setpoint(sp, pos, fp)
     kp_xy, kd_xy = fp[COL_XY_VEL_P], fp[COL_XY_VEL_D]
     ex = vsx - vel[0] if math.isfinite(vsx) else 0.0
     ey = vsy - vel[1] if math.isfinite(vsy) else 0.0

@@ -111,6 +111,14 @@ def state_derivative(x, cmd0, cmd1, cmd2, cmd3, wind_x, wind_y, wind_z, vp, dx):
     dx[ROTOR + 2] = d2
     dx[ROTOR + 3] = d3
 
+    _rate_derivative(x, f0, f1, f2, f3, d0, d1, d2, d3, vp, dx)
+
+
+@njit(**JIT_INLINE)
+def _rate_derivative(x, f0, f1, f2, f3, d0, d1, d2, d3, vp, dx):
+    """Body rates' derivative: rotor torques, reaction of the rotors' spin-up, gyroscopics."""
+    p, q, r = x[RATE], x[RATE + 1], x[RATE + 2]
+    w0, w1, w2, w3 = x[ROTOR], x[ROTOR + 1], x[ROTOR + 2], x[ROTOR + 3]
     arm = vp[IDX_ARM_MOMENT]
     jr = vp[IDX_JR]
     h_rotor = jr * (w0 + w1 - w2 - w3)

@@ -40,7 +40,7 @@ from sitl_bridge.flight_control.position import (
     setpoint_is_complete,
 )
 from sitl_bridge.flight_control.rate import rate_control
-from sitl_bridge.jit import JIT
+from sitl_bridge.jit import JIT, JIT_INLINE
 from sitl_bridge.vehicle import dynamics
 from sitl_bridge.vehicle import params as vehicle_params
 from sitl_bridge.vehicle.dynamics import (
@@ -287,6 +287,23 @@ def _write_outputs(x, o, vp):
     o[O_TILT] = math.acos(min(max(r[8], -1.0), 1.0))
 
 
+@njit(**JIT_INLINE)
+def _control(x, c, sp, fp, vp, armed, landed, tick, h, att_div, pos_div):
+    """The cascade for one physics step: reset while disarmed; else the position loop every
+    ``pos_div`` steps, the attitude loop every ``att_div``, the rate loop every step."""
+    if not armed:
+        if tick % pos_div == 0:
+            _reset_controller(x, c)
+        for j in range(4):
+            c[C_OMEGA_CMD + j] = 0.0
+    else:
+        if tick % pos_div == 0:
+            _outer_loop(x, c, sp, fp, vp, landed, h * pos_div)
+        if tick % att_div == 0:
+            _attitude_loop(x, c, fp)
+        _inner_loop(x, c, fp, vp, landed, h)
+
+
 @njit(**JIT)
 def fleet_step(
     state,
@@ -315,18 +332,9 @@ def fleet_step(
         wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
         vx = vy = vz = 0.0
         for s in range(n_sub):
-            tick = tick0 + s
-            if not armed[i]:
-                if tick % pos_div == 0:
-                    _reset_controller(x, c)
-                for j in range(4):
-                    c[C_OMEGA_CMD + j] = 0.0
-            else:
-                if tick % pos_div == 0:
-                    _outer_loop(x, c, setpoints[i], fp, vp, landed[i], h * pos_div)
-                if tick % att_div == 0:
-                    _attitude_loop(x, c, fp)
-                _inner_loop(x, c, fp, vp, landed[i], h)
+            _control(
+                x, c, setpoints[i], fp, vp, armed[i], landed[i], tick0 + s, h, att_div, pos_div
+            )
             px, py = x[POS], x[POS + 1]
             vx, vy, vz = x[VEL], x[VEL + 1], x[VEL + 2]
             rk4_step(

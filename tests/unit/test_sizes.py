@@ -18,15 +18,8 @@ MAX_FUNCTION_LINES = 60
 
 ALLOWED_MODULES: dict[str, int] = {}
 
-# Owners: LAYOUT left at the issue-10 deadline, split next; SPEED the speed helper (issue 11)
-# owns it this session; JIT a numba kernel, to split into jitted helpers with the lockstep
-# states.csv byte-identical.
-ALLOWED_FUNCTIONS: dict[str, int] = {
-    "sitl_bridge/flight_control/position.py::position_velocity_control": 63,  # JIT
-    "sitl_bridge/vehicle/dynamics.py::state_derivative": 66,  # JIT
-    "sitl_bridge/vehicle/kernel.py::fleet_step": 66,  # JIT
-    "tools/identify_response.py::fly": 65,  # the lead edits it this session
-}
+ALLOWED_FUNCTIONS: dict[str, int] = {}
+"""Functions still over the limit, by name and size (empty: keep it so)."""
 
 
 def _sources() -> list[Path]:
