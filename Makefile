@@ -17,12 +17,13 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 ## demo: the paper's scenario in process, the controller comparison, then the whole fleet as
-## real processes (one sitl-bridge, eight companions, lockstep) scored against the in-process run.
+## real processes (one sitl-bridge, eight companions, lockstep) scored against the in-process run,
+## reporting to a local Mosquitto when one is installed: watch it with `fleet view` (README).
 demo: setup
 	$(BIN)/fleet check configs/paper.toml
 	$(BIN)/fleet sim configs/paper.toml --out $(RUN)/paper-sim
 	$(BIN)/fleet compare configs/paper.toml --out $(RUN)/paper-compare
-	$(BIN)/fleet sitl configs/paper.toml --out $(RUN)/paper-sitl
+	$(BIN)/python tools/demo_sitl.py $(BIN)/fleet configs/paper.toml $(RUN)/paper-sitl
 
 lint: setup
 	$(BIN)/ruff check .
