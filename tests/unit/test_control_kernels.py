@@ -38,7 +38,8 @@ def same(a, b) -> bool:
         return False
     f = np.isfinite(x)
     scale = np.maximum(np.abs(x[f]), np.abs(y[f]))
-    return bool(np.all(np.abs(x[f] - y[f]) <= 4.0 * np.spacing(scale) + 1e-15))
+    with np.errstate(over="ignore"):  # spacing of the largest finite floats
+        return bool(np.all(np.abs(x[f] - y[f]) <= 4.0 * np.spacing(scale) + 1e-15))
 
 
 def _fleet(rng, n: int, kind: str) -> Fleet:
