@@ -13,6 +13,26 @@ REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "configs" / "paper.toml"
 
 
+def pytest_sessionstart(session) -> None:
+    """Compile the companion's numba kernels (a leader's and a follower's law, the filter) into
+    their on-disk cache before any test starts a fleet. On a clean clone every companion process
+    of the first fleet would otherwise compile them at once: 16 s of CPU each on the 2-core box,
+    more than a lockstep bridge waits for its first answers. About 1 s once cached."""
+    from companion.config import build_graph, build_mission, load_fleet_config
+    from companion.control.formation_containment import FormationContainmentController
+    from companion.control.step import ControlStep
+    from companion.wiring import safety_filter
+
+    config = load_fleet_config(PAPER)
+    for role in ("leader", "follower"):
+        index = next(v.index for v in config.vehicles if v.role.value == role)
+        law = FormationContainmentController(
+            build_graph(config), build_mission(config), config.controller, agents=[index]
+        )
+        step = ControlStep(law, safety_filter(config), check=True)
+        step.warm_up(len(config.vehicles), 1.0 / config.controller.rate_hz)
+
+
 def run_fleet(*args, timeout: float = 300) -> subprocess.CompletedProcess:
     """``fleet ARGS...`` as a real process from the repository root, output captured."""
     return subprocess.run(

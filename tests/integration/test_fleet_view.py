@@ -17,7 +17,9 @@ as its own process and the browser (Playwright driving apt's Chromium) watches i
 - afterwards ``fleet view OUT`` replays the run: scrubbed to 6.0 s, the table shows the states
   of ``states.csv`` at that time (to the displayed 3 decimals).
 
-The screenshot of the live page (banner raised) goes to ``docs/img/fleet-view.png``.
+The screenshot of the live page (banner raised) goes to the test's directory, and to
+``docs/img/fleet-view.png`` (the README's) with ``QUADFLEET_UPDATE_SCREENSHOT=1``, so that a run
+of ``make test`` leaves the checkout clean.
 Lockstep makes the flight independent of this loaded machine's speed; nothing here asserts a
 wall-clock time.
 """
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import os
 import subprocess
 import sys
 import threading
@@ -56,6 +59,7 @@ most, < 0.5 m/s here) shown to 3 decimals: a few millimetres; 0.05 m is the boun
 own test (test_companion_flight) holds telemetry to."""
 KEY = "7c" * 32
 SCREENSHOT = REPO / "docs" / "img" / "fleet-view.png"
+"""The README's screenshot, refreshed by a run with ``QUADFLEET_UPDATE_SCREENSHOT=1``."""
 WALL_BUDGET_S = 400.0
 
 
@@ -146,6 +150,9 @@ def flight(tmp_path_factory, port_block) -> Iterator[dict]:  # noqa: F811
     root = tmp_path_factory.mktemp("fleet_view")
     out = root / "run"
     notes: dict = {"samples": []}
+    notes["screenshot"] = (
+        SCREENSHOT if os.environ.get("QUADFLEET_UPDATE_SCREENSHOT") else root / "fleet-view.png"
+    )
     with contextlib.ExitStack() as stack:
         broker = stack.enter_context(Mosquitto(root))
         config = write_fleet(root, port_block(), broker)
@@ -246,8 +253,8 @@ def _script(page, notes: dict, done: threading.Event) -> None:
         page, lambda s: "F2 lost (offline)" in s["banner"] and s["bannerShown"], "F2's banner"
     )
     notes["lost"] = s
-    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
+    notes["screenshot"].parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(notes["screenshot"]))
 
 
 def test_the_page_shows_every_vehicle_of_the_fleet_file(flight):
@@ -300,7 +307,8 @@ def test_a_lost_vehicle_raises_the_banner(flight):
     s = flight["lost"]
     assert s["rows"]["F2"]["lost"] is True
     assert all(not s["rows"][v]["lost"] for v in ("L1", "L2")), s["rows"]
-    assert SCREENSHOT.is_file() and SCREENSHOT.stat().st_size > 10_000
+    shot = flight["screenshot"]
+    assert shot.is_file() and shot.stat().st_size > 10_000
 
 
 def test_a_replay_scrubs_to_a_time_and_shows_the_states_of_states_csv(flight):
