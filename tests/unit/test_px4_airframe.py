@@ -120,7 +120,9 @@ def _origin(mav) -> bytes:
     return mav.gps_global_origin_encode(473977420, 85455940, 488000).pack(mav)
 
 
-def test_heights_follow_the_home_px4_sets_at_arming_until_the_take_off():
+def _latched_autopilot(home_z: float):
+    """A companion's autopilot end that has latched a PX4 (no socket): (autopilot, encoder,
+    source address), its frame learnt from an origin and a home at ``home_z`` (local NED)."""
     from companion.link.connection import MavlinkConnection
     from companion.link.px4 import Px4Autopilot
     from companion.link.url import LinkUrl
@@ -131,7 +133,12 @@ def test_heights_follow_the_home_px4_sets_at_arming_until_the_take_off():
     hb = mav.heartbeat_encode(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY
     ).pack(mav)
-    ap.ingest(hb + _origin(mav) + _home(mav, 0.02), src, at=1.0)
+    ap.ingest(hb + _origin(mav) + _home(mav, home_z), src, at=1.0)
+    return ap, mav, src
+
+
+def test_heights_follow_the_home_px4_sets_at_arming_until_the_take_off():
+    ap, mav, src = _latched_autopilot(0.02)
     assert ap.local_frame.origin_enu[2] == pytest.approx(0.02)
     ap.ingest(_home(mav, -0.65), src, at=2.0)  # the EKF's height moved; PX4 armed, set home
     assert ap.local_frame.origin_enu[2] == pytest.approx(-0.65)
@@ -154,17 +161,7 @@ def _lpn(mav, t_ms, z, vz=0.0):
 
 
 def test_an_estimator_reset_in_flight_moves_the_frame_not_the_vehicle():
-    from companion.link.connection import MavlinkConnection
-    from companion.link.px4 import Px4Autopilot
-    from companion.link.url import LinkUrl
-
-    link = MavlinkConnection(LinkUrl("udpin", "127.0.0.1", 9), 3)
-    ap = Px4Autopilot(link, 3, fleet_origin=frames.GeodeticOrigin(47.397742, 8.545594, 488.0))
-    mav, src = mavlink.MAVLink(None, srcSystem=3, srcComponent=1), ("127.0.0.1", 14580)
-    hb = mav.heartbeat_encode(
-        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, mavlink.MAV_STATE_STANDBY
-    ).pack(mav)
-    ap.ingest(hb + _origin(mav) + _home(mav, 0.0), src, at=1.0)
+    ap, mav, src = _latched_autopilot(0.0)
     ap.ingest(_lpn(mav, 1000, -0.02), src, at=1.0)
     ap.ingest(_lpn(mav, 1020, 0.5), src, at=1.02)  # frame not kept yet: not absorbed
     assert ap.state.position[2] == pytest.approx(-0.5)
