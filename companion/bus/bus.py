@@ -280,13 +280,7 @@ class OperatorBus:
 
     def _make_client(self) -> aiomqtt.Client:
         s = self.settings
-        tls = None
-        if s.tls:
-            tls = aiomqtt.TLSParameters(
-                ca_certs=str(s.ca_file) if s.ca_file else None,
-                certfile=str(s.cert_file) if s.cert_file else None,
-                keyfile=str(s.key_file) if s.key_file else None,
-            )
+        tls = tls_parameters(s)
         return aiomqtt.Client(
             s.host,
             s.port,
@@ -439,3 +433,15 @@ def _first_error(exc: BaseException) -> str:
         exc = exc.exceptions[0]
     text = " ".join(str(exc).split()) or type(exc).__name__
     return f"{type(exc).__name__}: {text}"[:300]
+
+
+def tls_parameters(settings: MqttSettings) -> aiomqtt.TLSParameters | None:
+    """The broker connection's TLS from ``[mqtt]`` (None without TLS): one place for every
+    client of the bus (the companion, ``fleet command``, ``fleet view``)."""
+    if not settings.tls:
+        return None
+    return aiomqtt.TLSParameters(
+        ca_certs=str(settings.ca_file) if settings.ca_file else None,
+        certfile=str(settings.cert_file) if settings.cert_file else None,
+        keyfile=str(settings.key_file) if settings.key_file else None,
+    )

@@ -22,6 +22,7 @@ from urllib.parse import urlsplit
 
 import aiomqtt
 
+from companion.bus.bus import tls_parameters
 from companion.bus.messages import MAX_LIFETIME_S, Topics
 from companion.bus.settings import MqttSettings, parse_mqtt_section
 from companion.bus.signing import build_command
@@ -167,20 +168,13 @@ async def send_command(
 
 
 def _client(settings: MqttSettings) -> aiomqtt.Client:
-    tls = None
-    if settings.tls:
-        tls = aiomqtt.TLSParameters(
-            ca_certs=str(settings.ca_file) if settings.ca_file else None,
-            certfile=str(settings.cert_file) if settings.cert_file else None,
-            keyfile=str(settings.key_file) if settings.key_file else None,
-        )
     return aiomqtt.Client(
         settings.host,
         settings.port,
         username=settings.username,
         password=settings.password,
         identifier=f"quadfleet-operator-{os.getpid()}-{secrets.token_hex(3)}",
-        tls_params=tls,
+        tls_params=tls_parameters(settings),
         timeout=10.0,
     )
 

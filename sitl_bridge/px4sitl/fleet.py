@@ -160,23 +160,29 @@ def busy_ports(config: FleetConfig, companions: bool = False) -> list[str]:
     return out
 
 
+def _clock_pairs(path: Path) -> list[tuple[float, float]]:
+    """(``wall_time``, ``t``) of a flight log's mission rows; [] when it cannot be read."""
+    from companion.recorder import read_flight_log
+
+    with contextlib.suppress(OSError, ValueError, KeyError):
+        header, rows = read_flight_log(path)
+        col_t, col_w = header.index("t"), header.index("wall_time")
+        return [
+            (float(r[col_w]), float(r[col_t]))
+            for r in rows
+            if len(r) == len(header) and r[col_t] not in ("nan", "")
+        ]
+    return []
+
+
 def mission_zero(recorder_epoch_unix: float, flight_logs: dict[str, Path]) -> dict[str, float]:
     """Per vehicle, mission time 0 on the recorder's ``t`` axis, from its companion's flight log
     (``wall_time - t`` of its mission rows): right whatever start rule the companions use."""
-    from companion.recorder import read_flight_log
-
     out = {}
     for vid, path in flight_logs.items():
-        with contextlib.suppress(OSError, ValueError, KeyError):
-            header, rows = read_flight_log(path)
-            col_t, col_w = header.index("t"), header.index("wall_time")
-            zeros = sorted(
-                float(r[col_w]) - float(r[col_t])
-                for r in rows
-                if len(r) == len(header) and r[col_t] not in ("nan", "")
-            )
-            if zeros:
-                out[vid] = zeros[len(zeros) // 2] - recorder_epoch_unix
+        zeros = sorted(w - t for w, t in _clock_pairs(path))
+        if zeros:
+            out[vid] = zeros[len(zeros) // 2] - recorder_epoch_unix
     return out
 
 
@@ -185,20 +191,12 @@ def companion_clocks(recorder_epoch_unix: float, flight_logs: dict[str, Path]) -
     :func:`sitl_bridge.px4sitl.timewarp.mission_time`; unreadable logs are left out."""
     import numpy as np
 
-    from companion.recorder import read_flight_log
     from sitl_bridge.px4sitl.timewarp import clock_offsets
 
     out = []
     for path in flight_logs.values():
-        with contextlib.suppress(OSError, ValueError, KeyError):
-            header, rows = read_flight_log(path)
-            col_t, col_w = header.index("t"), header.index("wall_time")
-            pairs = [
-                (float(r[col_w]) - recorder_epoch_unix, float(r[col_t]))
-                for r in rows
-                if len(r) == len(header) and r[col_t] not in ("nan", "")
-            ]
-            if pairs:
-                wall, t = np.array(pairs).T
-                out.append(clock_offsets(wall, t))
+        pairs = _clock_pairs(path)
+        if pairs:
+            wall, t = np.array(pairs).T
+            out.append(clock_offsets(wall - recorder_epoch_unix, t))
     return out

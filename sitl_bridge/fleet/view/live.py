@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import aiomqtt
 
-from companion.bus.bus import Backoff
+from companion.bus.bus import Backoff, tls_parameters
 from companion.bus.settings import MqttSettings
 from companion.config import FleetConfig
 from sitl_bridge.fleet.command import send_command
@@ -136,13 +136,7 @@ class Live:
 
     def _client(self) -> aiomqtt.Client:
         s = self.settings
-        tls = None
-        if s.tls:
-            tls = aiomqtt.TLSParameters(
-                ca_certs=str(s.ca_file) if s.ca_file else None,
-                certfile=str(s.cert_file) if s.cert_file else None,
-                keyfile=str(s.key_file) if s.key_file else None,
-            )
+        tls = tls_parameters(s)
         return aiomqtt.Client(
             s.host,
             s.port,
