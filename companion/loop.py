@@ -41,6 +41,14 @@ from companion.settings import AutopilotAction
 
 log = logging.getLogger("companion.loop")
 
+_ARMED, _OFFBOARD, _LANDED, _FAILSAFE = (
+    int(HealthFlags[n]) for n in ("ARMED", "OFFBOARD", "LANDED", "FAILSAFE")
+)
+_MISSION_ACTIVE, _HOLDING, _LANDING = (
+    int(HealthFlags[n]) for n in ("MISSION_ACTIVE", "HOLDING", "LANDING")
+)
+_LOST_LEADER = int(HealthFlags.LOST_LEADER)
+
 
 @dataclass
 class LoopStep:
@@ -266,8 +274,9 @@ class ControlLoop:
             self._ages[:] = snap.ages
             self._fresh[:] = snap.fresh
             for k, flags in enumerate(snap.flags):
-                self._landed[k] = bool(flags & HealthFlags.LANDED) and not flags & HealthFlags.ARMED
-                self._cooperative[k] = bool(flags & HealthFlags.MISSION_ACTIVE)
+                bits = int(flags)  # plain-int bit tests: IntFlag's & builds a new member
+                self._landed[k] = bool(bits & _LANDED) and not bits & _ARMED
+                self._cooperative[k] = bool(bits & _MISSION_ACTIVE)
         s.position[i], s.velocity[i] = own.position, own.velocity
         s.yaw[i], s.yaw_rate[i] = own.yaw, own.yaw_rate
         self._ages[i], self._fresh[i] = 0.0, True
@@ -355,24 +364,24 @@ class ControlLoop:
         self, phase: FlightPhase, decision: DegradationDecision | None, healthy: bool = True
     ) -> HealthFlags:
         t = self.ap.telemetry
-        flags = HealthFlags(0)
+        bits = 0  # plain ints: each IntFlag | builds a new member
         if t.armed:
-            flags |= HealthFlags.ARMED
+            bits |= _ARMED
         if t.mode is Px4Mode.OFFBOARD:
-            flags |= HealthFlags.OFFBOARD
+            bits |= _OFFBOARD
         if t.landed:
-            flags |= HealthFlags.LANDED
+            bits |= _LANDED
         if t.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
-            flags |= HealthFlags.FAILSAFE
+            bits |= _FAILSAFE
         if phase is FlightPhase.FLYING and healthy:
-            flags |= HealthFlags.MISSION_ACTIVE
+            bits |= _MISSION_ACTIVE
         if phase is FlightPhase.HOLDING or not healthy:
-            flags |= HealthFlags.HOLDING
+            bits |= _HOLDING
         if phase is FlightPhase.LANDING:
-            flags |= HealthFlags.LANDING
+            bits |= _LANDING
         if decision is not None and decision.action is not DegradationAction.NOMINAL:
-            flags |= HealthFlags.LOST_LEADER
-        return flags
+            bits |= _LOST_LEADER
+        return HealthFlags(bits)
 
     def _record(self, step: LoopStep) -> None:
         own = step.own
@@ -396,7 +405,7 @@ class ControlLoop:
         if step.output is None:
             row = StepRecord(*head, own.yaw_rate, **tail)
         else:
-            row = StepRecord.from_output(*head, own.yaw_rate, step.output, **tail)
             # what was sent: the safety filter's command, not the law's
-            row = dataclasses.replace(row, command=(*step.acceleration, row.command[3]))
+            sent = (*step.acceleration, step.output.command[0][3])
+            row = StepRecord.from_output(*head, own.yaw_rate, step.output, command=sent, **tail)
         self.recorder.record(row)

@@ -40,6 +40,10 @@ class Preflight:
             result = await self.ap.request_interval(msg_id, hz)
             if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
                 log.warning("stream %d at %g Hz refused (result %s)", msg_id, hz, result)
+        for msg_id in self.ap.unused_streams:  # parsing them was most of a companion's CPU
+            result = await self.ap.request_interval(msg_id, 0.0)
+            if result not in (None, mavlink.MAV_RESULT_ACCEPTED):
+                log.debug("turning stream %d off refused (result %s)", msg_id, result)
         await self._write_param(
             "COM_OBL_RC_ACT", COM_OBL_RC_ACT[self.settings.offboard_loss_action]
         )

@@ -138,8 +138,10 @@ class StepRecord:
         late_ms: float = _NAN,
         state_boot_ms: float = _NAN,
         extra: Sequence[float | str] = (),
+        command: Sequence[float] | None = None,
     ) -> StepRecord:
-        """From the controller's output (row ``row``: a companion controls one agent)."""
+        """From the controller's output (row ``row``: a companion controls one agent);
+        ``command``: what was sent instead of the law's command (the safety filter's)."""
         return cls(
             t,
             mode,
@@ -151,7 +153,7 @@ class StepRecord:
             output.error[row],
             output.sigma[row],
             output.gains[row],
-            output.command[row],
+            output.command[row] if command is None else command,
             float(output.yaw_rate[row]),
             output.saturated[row],
             ages,
@@ -414,7 +416,11 @@ def _nums(values: object, n: int) -> list[str]:
         items = values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[union-attr]
     except TypeError:
         items = []
-    out = [_num(v) for v in items[:n]]
+    items = items[:n]
+    try:  # the common case in one pass (a row has ~45 numbers, 50-100 rows a second)
+        out = list(map(repr, map(float, items)))
+    except (TypeError, ValueError, OverflowError):
+        out = [_num(v) for v in items]
     if len(out) < n:
         out += ["nan"] * (n - len(out))
     return out

@@ -28,8 +28,28 @@ __all__ = [
 ]
 
 
+UNUSED_ONBOARD_STREAMS = (
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+    mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_PING,
+)
+"""Streams PX4's onboard link sends by default that the companion never reads (px4-facts):
+about 230 of its ~340 messages a second. Each costs a Python parse (the largest share of a
+companion's CPU), so preflight turns them off with SET_MESSAGE_INTERVAL -1."""
+
+
 class Px4Autopilot(MavlinkVehicle):
     """Talks to one PX4 over a :class:`MavlinkConnection`; run :meth:`receive` as a task."""
+
+    unused_streams = UNUSED_ONBOARD_STREAMS
 
     def __init__(
         self,

@@ -39,10 +39,8 @@ class Px4Mode(Enum):
     def decode(cls, custom_mode: int) -> Px4Mode:
         main = (custom_mode >> 16) & 0xFF
         sub = (custom_mode >> 24) & 0xFF
-        for mode in cls:
-            if mode.value == (main, sub if main == 4 else 0):
-                return mode
-        return cls.UNKNOWN
+        # a dict lookup, not a scan of the members: the loop asks for the mode every tick
+        return cls._value2member_map_.get((main, sub if main == 4 else 0), cls.UNKNOWN)
 
 
 @dataclass(frozen=True)

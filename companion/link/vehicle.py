@@ -43,6 +43,9 @@ def _finite_attitude(att) -> bool:
 class MavlinkVehicle:
     """Talks to one autopilot over a :class:`MavlinkConnection`; run :meth:`receive` as a task."""
 
+    unused_streams: tuple[int, ...] = ()
+    """Message ids the autopilot streams by default and nothing here reads (turned off)."""
+
     def __init__(
         self,
         link: MavlinkConnection,
