@@ -160,6 +160,11 @@ class SitlSection:
     """Every autopilot loses its first this many parameter answers (a loaded PX4)."""
     refused_lands: int = 0
     """Every autopilot refuses its first this many LAND requests (a companion must retry)."""
+    companion_nice: int = 5
+    """``fleet sitl`` starts each companion this much nicer than itself (0-19). The bridge is the
+    world (physics, autopilots): on drones they have their own hardware, so here it must not be
+    starved by the companions; a companion that cannot keep up must say so and hold. At 0 on
+    the 2-core box the paper fleet's companions starved the bridge for up to 0.9 s."""
 
 
 @dataclass(frozen=True)
@@ -293,6 +298,7 @@ def _sitl(r: TableReader, config: FleetConfig, sim: SimSection) -> SitlSection:
         commander_delay_s=r.number("commander_delay_s", 0.0, non_negative=True, maximum=60.0),
         missed_param_echoes=r.integer("missed_param_echoes", 0, minimum=0, maximum=1000),
         refused_lands=r.integer("refused_lands", 0, minimum=0, maximum=1000),
+        companion_nice=r.integer("companion_nice", d.companion_nice, minimum=0, maximum=19),
     )
     r.done()
     return out

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from companion.config import ConfigError
 from companion.settings import parse_link_section
 from sitl_bridge.bridge.harness import BridgeProcess
+from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet.sitl.netns import netns_down, netns_up, spawn
 from sitl_bridge.fleet.sitl.run import STALL_S, Child, SitlError, SitlRun
 from sitl_bridge.fleet.sitl.start import agreed_offset_s, fleet_ports, mission_offset_s
@@ -121,7 +122,9 @@ def _start_offset(run: SitlRun) -> tuple[float, bool]:
 
 
 def _start_companions(run: SitlRun, config, topo, logs) -> None:
-    """One ``companion`` process per vehicle (in its namespace with ``--netns``)."""
+    """One ``companion`` process per vehicle (in its namespace with ``--netns``), niced by
+    ``[sitl] companion_nice`` below the bridge."""
+    nice = load_simulation_config(run.config).sitl.companion_nice
     for v in config.vehicles:
         log = logs / f"{v.id}.log"
         flight_dir = logs / v.id
@@ -143,7 +146,17 @@ def _start_companions(run: SitlRun, config, topo, logs) -> None:
             proc = spawn(
                 topo, v.id, args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
             )
+        _renice(proc.pid, nice)
         run.children[v.id] = Child(v.id, proc, log, flight_dir)
+
+
+def _renice(pid: int, increment: int) -> None:
+    """The companion ``increment`` nicer than the harness (and the bridge it started); raising
+    niceness needs no privilege. A process already gone is left to the watch to report."""
+    if increment <= 0:
+        return
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0) + increment)
 
 
 def _watch_mission(run: SitlRun, watch: Watch, agreed: bool, started, budget, say) -> float:
