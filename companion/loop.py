@@ -156,15 +156,12 @@ class ControlLoop:
                     continue
             else:
                 next_tick += self.dt
-                delay = next_tick - time.monotonic()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-                else:
-                    late = -delay
-                    if late > self.dt:
-                        self.stats.deadline_misses += 1
-                        next_tick = time.monotonic()
-                own = self.ap.state
+                own, late, locked = await await_tick(self.ap, next_tick, self.dt, last_ms)
+                if late > self.dt:
+                    self.stats.deadline_misses += 1
+                    next_tick = time.monotonic()
+                elif locked:
+                    next_tick = time.monotonic()  # follow the stream's phase
                 if own is None:
                     continue
             last_ms = own.time_boot_ms
@@ -409,3 +406,26 @@ class ControlLoop:
             sent = (*step.acceleration, step.output.command[0][3])
             row = StepRecord.from_output(*head, own.yaw_rate, step.output, command=sent, **tail)
         self.recorder.record(row)
+
+
+async def await_tick(
+    ap, due: float, dt: float, last_ms: int
+) -> tuple[OwnState | None, float, bool]:
+    """Real time: the tick starts when a new state arrives within half a period of ``due``
+    (``time.monotonic()``), else at the window's end on the last state (its age tells the
+    watchdog). Locking onto the autopilot's stream keeps state -> setpoint to the compute time,
+    as in lockstep, instead of up to a period more with a free-running timer at another phase.
+    ``ap``: anything with ``next_state(after_ms, timeout)`` and ``state``.
+    Returns (state, how late the tick started, whether it locked onto a new state)."""
+    opens, closes = due - 0.5 * dt, due + 0.5 * dt
+    delay = opens - time.monotonic()
+    if delay > 0:
+        await asyncio.sleep(delay)
+    remaining = closes - time.monotonic()
+    own = None
+    if remaining > 0:
+        own = await ap.next_state(last_ms, timeout=remaining)
+    now = time.monotonic()
+    if own is not None:
+        return own, max(0.0, now - max(opens, own.received_monotonic)), True
+    return ap.state, max(0.0, now - closes), False
