@@ -31,6 +31,8 @@ import numpy as np
 from companion.config import FleetConfig
 from companion.mesh.delay import DelayStage
 from companion.mesh.intake import Intake
+from companion.mesh.kernel_filter import attach as attach_filter
+from companion.mesh.kernel_filter import kernel_drops
 from companion.mesh.neighbours import (
     MeshEvent,
     MeshEventKind,
@@ -39,7 +41,7 @@ from companion.mesh.neighbours import (
     NeighbourStatus,
     NeighbourTable,
 )
-from companion.mesh.packet import MeshPacket, PacketCodec, VehicleState
+from companion.mesh.packet import MAGIC, PACKET_SIZE, VERSION, MeshPacket, PacketCodec, VehicleState
 from companion.mesh.settings import MeshSettings, parse_mesh_section
 from companion.mesh.stats import Counters, LatencyStats, MeshStats, PeerStats, peer_stats
 from companion.mesh.transport import MeshSocketError, MeshTransport, open_socket
@@ -100,6 +102,8 @@ class MeshNode:
         self._counters = Counters(latency_samples)
         codec = PacketCodec(s.key, config.fleet.name, len(config.vehicles))
         self._codec = codec
+        self.kernel_filtered = False
+        """Whether the socket filter (:mod:`.kernel_filter`) is attached."""
         self._verifier = Verifier(codec, peers, s, self._counters, vehicle_id)
         self._transport = MeshTransport(
             [s.multicast] if s.multicast is not None else [p.address for p in others],
@@ -123,7 +127,10 @@ class MeshNode:
     # -- lifecycle ---------------------------------------------------------------------------
 
     async def __aenter__(self) -> MeshNode:
-        self._transport.start(open_socket(self.address, self.settings.multicast, self.vehicle_id))
+        sock = open_socket(self.address, self.settings.multicast, self.vehicle_id)
+        # junk and other fleets' traffic is shed in the kernel, before it fills the buffer
+        self.kernel_filtered = attach_filter(sock, PACKET_SIZE, MAGIC, VERSION, self._codec.fleet)
+        self._transport.start(sock)
         self._table.start_mono = time.monotonic()
         self._table.start_time = self._clock()
         self._tasks = asyncio.TaskGroup()
@@ -319,6 +326,10 @@ class MeshNode:
                 fut.set_result(None)
 
     # -- statistics --------------------------------------------------------------------------
+
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped at this node's socket (its filter, a full buffer)."""
+        return kernel_drops(self._transport.sock)
 
     def stats(self) -> MeshStats:
         now = self._clock()

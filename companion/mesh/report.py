@@ -24,6 +24,9 @@ def summary_line(mesh: MeshNode) -> tuple[str, dict[str, int]]:
     )
     if drops:
         line += " (" + ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) + ")"
+    kernel = mesh.kernel_drops()
+    if kernel:  # shed by the socket filter or lost to a full buffer, before any parsing
+        line += f"; kernel dropped {kernel}"
     offsets = [
         f"{p.vehicle} {1e3 * p.clock_offset_s:+.1f}"
         + (" OUTSIDE WINDOW" if p.clock_outside_window else "")

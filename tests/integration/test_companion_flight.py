@@ -555,6 +555,10 @@ SCRIPTS = {
 }
 
 
+KERNEL_SHED = ("size", "magic", "version", "fleet")
+"""Drop reasons of datagrams the mesh socket's filter sheds before the companion reads them."""
+
+
 class MeshAttack(threading.Thread):
     """Everything a receiver must drop, aimed at F1's mesh port while the fleet flies.
 
@@ -829,9 +833,15 @@ def test_mesh_attack_is_dropped_counted_and_visible(flights):
     assert line, f.log_text("F1")[-2000:]
     summary = [e["detail"] for e in f.events("F1") if e["kind"] == "mesh_summary"]
     assert summary == [line.group(1)]
-    listed = line.group(1).split("(", 1)[1].rstrip(")")
+    listed = re.search(r"\(([^)]*)\)", line.group(1)).group(1)
     counts = {k: int(v) for k, v in re.findall(r"(\w+) (\d+)", listed)}
-    print(f"sent to F1: {sent}, replayed {replayed}; F1 dropped at exit: {counts}")
+    kernel = re.search(r"kernel dropped (\d+)", line.group(1))
+    print(f"sent to F1: {sent}, replayed {replayed}; F1 dropped at exit: {counts}, {kernel}")
+    # The wrong size, magic, version or fleet never reach the companion: its socket filter
+    # sheds them in the kernel (companion/mesh/kernel_filter.py), which counts them.
+    shed = sum(sent.pop(reason, 0) for reason in KERNEL_SHED)
+    assert kernel and int(kernel.group(1)) == shed, (line.group(1), shed)
+    assert not set(counts) & set(KERNEL_SHED), counts
     for reason, n in sent.items():
         assert counts.get(reason) == n, (reason, n, counts)
         assert final.get(reason, 0) <= n

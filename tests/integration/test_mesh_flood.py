@@ -5,11 +5,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
+import struct
 import time
 
 import pytest
 
 from companion.mesh import NeighbourStatus
+from companion.mesh.packet import KIND_STATE, MAGIC, PACKET_SIZE, VERSION, PacketCodec
 from companion.mesh.settings import parse_mesh_section
 from tests.fixtures.meshfleet import mesh_fleet
 from tests.integration.test_mesh_udp import WallClock, chatter, running, until
@@ -28,7 +30,11 @@ async def test_a_flood_is_shed_unverified_and_neighbours_stay_alive() -> None:
             assert await until(lambda: target.latest("L1") is not None)
             before = target.receive_counters()
             started = time.monotonic()
-            junk = b"\x00" * 100
+            # shaped to pass the socket's kernel filter (size, magic, version, fleet), so it
+            # reaches the node's intake, which must shed it by its unknown source address
+            fleet = PacketCodec(b"k" * 16, config.fleet.name, 3).fleet
+            header = MAGIC + bytes([VERSION, KIND_STATE]) + struct.pack("!I", fleet)
+            junk = header + b"\x00" * (PACKET_SIZE - len(header))
             sent = 0
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
                 attacker.setblocking(False)

@@ -186,27 +186,34 @@ async def test_bad_datagrams_are_dropped_and_counted_while_good_traffic_flows() 
                 attacks.append((header + rng.randbytes(100 - len(header)), DropReason.TAG))
 
             expected = {r: 0 for r in DropReason}
+            kernel_before = target.kernel_drops()
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
                 for data, reason in attacks:
                     attacker.sendto(data, target.address)
                     if reason is not None:
                         expected[reason] += 1
                     await asyncio.sleep(0.002)
-            n_unknown = sum(1 for _, r in attacks if r is None)  # random 100-byte: MAGIC mostly
+            # random 100-byte datagrams: no magic, so the socket filter sheds them too
+            n_unknown = sum(1 for _, r in attacks if r is None)
+            # The wrong size, magic, version and fleet never reach the node: the kernel sheds
+            # them (companion/mesh/kernel_filter.py) and counts them as this socket's drops.
+            shed = sum(expected.pop(r) for r in KERNEL_SHED) + n_unknown
 
             def counted() -> int:
                 d = target.stats().dropped
                 return sum(d[r] - before.dropped[r] for r in DropReason)
 
-            assert await until(lambda: counted() >= len(attacks), 5.0)
+            def kernel() -> int:
+                return target.kernel_drops() - kernel_before
+
+            assert await until(lambda: counted() >= sum(expected.values()), 5.0)
+            assert await until(lambda: kernel() >= shed, 5.0)
             after = target.stats()
             delta = {r: after.dropped[r] - before.dropped[r] for r in DropReason}
             for reason, count in expected.items():
-                if reason is DropReason.MAGIC:
-                    assert count <= delta[reason] <= count + n_unknown
-                else:
-                    assert delta[reason] == count, (reason, delta)
-            assert sum(delta.values()) == len(attacks)
+                assert delta[reason] == count, (reason, delta)
+            assert all(delta[r] == 0 for r in KERNEL_SHED), delta
+            assert kernel() == shed
             # Good traffic kept flowing throughout, and nothing bad was accepted.
             await asyncio.sleep(0.2)
             final = {p.vehicle: p for p in target.stats().peers}
@@ -218,6 +225,9 @@ async def test_bad_datagrams_are_dropped_and_counted_while_good_traffic_flows() 
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await sender
+
+
+KERNEL_SHED = (DropReason.SIZE, DropReason.MAGIC, DropReason.VERSION, DropReason.FLEET)
 
 
 async def test_stale_future_window_and_sender_restart() -> None:
