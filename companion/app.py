@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.bus import OperatorBus, parse_mqtt_section
-from companion.bus.messages import Command, CommandKind
+from companion.bus.messages import Command, CommandKind, exit_summary
 from companion.clock import MissionClock, Pacer
 from companion.config import (
     ConfigError,
@@ -264,7 +264,14 @@ class Companion:
             )
         if self.mesh is not None:
             self._mesh_summary()
+        self._bus_summary()
         return result
+
+    def _bus_summary(self) -> None:
+        """At exit, one line of the operator commands received and refused, once any came."""
+        line = None if self.bus is None else exit_summary(self.bus.stats())
+        if line is not None:
+            log.log(logging.WARNING if line[1] else logging.INFO, "%s", line[0])
 
     async def _ended(self, flight: asyncio.Task, stopped: asyncio.Task, result: int) -> int:
         """The exit code once the flight ended or a signal came (then PX4 gets the vehicle)."""

@@ -408,3 +408,13 @@ def _json_kind(value: Any) -> str:
 
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())[:300]
+
+
+def exit_summary(stats) -> tuple[str, bool] | None:
+    """``operator bus at exit: received N, refused: reason n, ...`` and whether anything was
+    refused; None when no command came. A flood is read here, not one log line per command."""
+    got = stats.commands_delivered + stats.commands_rejected - stats.refused.get("overflow", 0)
+    if not got and not stats.refused:
+        return None
+    refused = ", ".join(f"{k} {v}" for k, v in sorted(stats.refused.items())) or "none"
+    return f"operator bus at exit: received {got}, refused: {refused}", bool(stats.refused)
