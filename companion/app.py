@@ -15,6 +15,7 @@ import contextlib
 import logging
 import math
 import signal
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,7 @@ from companion.health import HEALTH_COLUMNS, LoopHealth, health_telemetry
 from companion.link.connection import MavlinkConnection
 from companion.link.handshake import schedules
 from companion.link.px4 import Px4Autopilot
+from companion.link.telemetry import wind_telemetry
 from companion.link.url import LinkError, parse_link_url
 from companion.loop import ControlLoop
 from companion.mesh import DegradationPolicy, MeshNode
@@ -362,6 +364,7 @@ class Companion:
         if self.mesh is not None:
             lost = sorted(self.mesh.lost)
             out["mesh"] = {"lost": lost, **self.mesh.receive_counters()}
+            out["mesh"]["peers"] = self.mesh.peer_counts()  # per-neighbour loss (fleet view)
             if step is not None:  # neighbour ages for the ground station (fleet view)
                 ages = dict(zip(self.config.ids, step.ages.tolist(), strict=False))
                 out["mesh"]["ages"] = {v: a for v, a in ages.items() if v != self.options.vehicle}
@@ -375,6 +378,9 @@ class Companion:
         out["bus"] = {"received": got, "queued": s.queued, "pending": pending, "refused": s.refused}
         if loop.stats.non_finite_commands:
             errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
+        wind = wind_telemetry(ap.telemetry, time.monotonic())
+        if wind is not None:  # absent = the autopilot sends no estimate (not a calm)
+            out["wind"] = wind
         out["errors"] = errors
         out["extra"] = {"safety_interventions": loop.stats.safety_interventions}
         return out

@@ -278,7 +278,8 @@ TELEMETRY_SCHEMA: Mapping[str, int] = {
     "degradation": _STRING,  # nominal | hold | land
     "errors": _STRINGS,  # active problems, one line each
     "link": _OBJECT,  # autopilot link health (free-form, JSON scalars/lists/objects)
-    "mesh": _OBJECT,  # mesh health (alive / lost / drops / latency)
+    "mesh": _OBJECT,  # mesh health (alive / lost / drops / latency / per-peer counts)
+    "wind": _OBJECT,  # the autopilot's wind estimate (WIND_COV), ENU; absent: no estimate
     "loop": _OBJECT,  # control-loop timing (deadline misses, latency)
     "bus": _OBJECT,  # operator commands: queued, pending, refused by reason
     "extra": _OBJECT,  # anything else

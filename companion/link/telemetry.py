@@ -12,6 +12,8 @@ from enum import Enum
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion import frames
+
 
 class Px4Mode(Enum):
     """PX4 main/sub modes as (main, sub) of custom_mode = main << 16 | sub << 24."""
@@ -73,6 +75,11 @@ class Telemetry:
     home: object | None = None
     gps_origin: object | None = None
     system_time: object | None = None
+    wind: object | None = None
+    """The autopilot's wind estimate (WIND_COV: NED, m/s), as received; PX4 sends it only while
+    its EKF estimates wind (multicopters: ``EKF2_DRAG_CTRL`` 1, once airborne)."""
+    wind_at: float = -math.inf
+    """time.monotonic() of its arrival (the transport's stamp)."""
 
     @property
     def mode(self) -> Px4Mode:
@@ -106,3 +113,20 @@ def yaw_rate_from_attitude(att) -> float:
         return 0.0
     ned = (att.pitchspeed * math.sin(att.roll) + att.yawspeed * math.cos(att.roll)) / cos_pitch
     return -ned
+
+
+def wind_telemetry(t: Telemetry, now: float) -> dict | None:
+    """The wind estimate for the operator's telemetry (world ENU, m/s), or None when the
+    autopilot never sent one or sent a non-finite one: no estimate, never a zero."""
+    msg = t.wind
+    if msg is None:
+        return None
+    ned = (msg.wind_x, msg.wind_y, msg.wind_z)
+    if not all(math.isfinite(v) for v in ned):
+        return None
+    variance = msg.var_horiz if math.isfinite(msg.var_horiz) else None
+    return {
+        "velocity": [float(v) for v in frames.ned_to_enu(np.array(ned, dtype=float))],
+        "var_horiz": variance,
+        "age_s": round(max(0.0, now - t.wind_at), 3),
+    }

@@ -143,6 +143,8 @@ class MavlinkVehicle:
         elif kind == "STATUSTEXT":
             text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else ""
             self.status_texts = [*self.status_texts[-49:], text]
+        elif kind == "WIND_COV":  # kept as is: read (and checked) only for telemetry
+            t.wind, t.wind_at = msg, self.link.received_monotonic
 
     def _learn_local_frame(self) -> None:
         """Once both GPS_GLOBAL_ORIGIN and HOME_POSITION are in: the local frame in the fleet's

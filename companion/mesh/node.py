@@ -344,6 +344,15 @@ class MeshNode:
             "shed": self._transport.intake.counters(),
         }
 
+    def peer_counts(self) -> dict[str, list[int]]:
+        """Per other vehicle ``[received, expected]``: packets accepted and the sequence span
+        seen since its first (or its restart), the loss's two counts (cheap: no ages)."""
+        out = {}
+        for p in self._table.others:
+            top = p.window.top
+            out[p.id] = [p.received, 0 if top is None else top - p.first_seq + 1]
+        return out
+
     def latency_samples(self) -> np.ndarray:
         """The latencies kept (ms, oldest first once the ring has wrapped); a copy."""
         return self._counters.latency_samples()

@@ -36,7 +36,10 @@ def _request_message(v: AutopilotView, cmd: Command, link: Link) -> Outcome:
     name = telemetry.BY_ID.get(int(p1)) if math.isfinite(p1) else None
     if name is None:
         return Outcome(mavlink.MAV_RESULT_DENIED)
-    link.send(telemetry.BUILDERS[name](v, v.last_snapshot, v.slot))
+    msg = telemetry.BUILDERS[name](v, v.last_snapshot, v.slot)
+    if msg is None:  # PX4: the stream had nothing to send (WIND_COV without an estimate)
+        return Outcome(mavlink.MAV_RESULT_DENIED)
+    link.send(msg)
     return Outcome(mavlink.MAV_RESULT_ACCEPTED)
 
 

@@ -136,8 +136,10 @@ class Link(asyncio.DatagramProtocol):
         return self._targets
 
     def send(self, msg) -> None:
-        """Frame (and sign, if a key is set) ``msg`` and send it to every peer of this link."""
-        self.mav.send(msg)
+        """Frame (and sign, if a key is set) ``msg`` and send it to every peer of this link;
+        None (a builder with nothing to send, e.g. WIND_COV before an estimate) sends nothing."""
+        if msg is not None:
+            self.mav.send(msg)
 
     def write(self, buf: bytes) -> None:
         """pymavlink's file interface: ``mav.send`` lands here with the framed bytes."""

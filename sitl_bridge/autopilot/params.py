@@ -103,6 +103,7 @@ _AUTOPILOT_PARAMS = (
     _f("BAT1_V_CHARGED", 4.05, 3.0, 4.5),
     _f("BAT1_V_EMPTY", 3.6, 2.5, 4.0),
     _f("BAT1_CAPACITY", 300.0, -1.0, 100000.0),
+    _i("EKF2_DRAG_CTRL", 0, 0, 1),  # drag fusion: the wind estimate (WIND_COV), off as in PX4
 )
 
 # Limits of the controller parameters, PX4 units (degrees for the tilt and rate limits).

@@ -35,7 +35,9 @@ class Snapshot:
             self.q_ned, np.broadcast_to(_MAG_NED, q_enu[:, 1:].shape)
         )
         self.lla = frames.enu_to_geodetic(geodetic, self.pos_enu)
-        self.air_speed = np.linalg.norm(self.vel_enu - wind, axis=1)
+        self.wind_enu = np.array(wind, dtype=float)
+        """The wind at each vehicle (ENU, m/s): what WIND_COV reports."""
+        self.air_speed = np.linalg.norm(self.vel_enu - self.wind_enu, axis=1)
         self.ground_speed = np.linalg.norm(self.vel_enu[:, :2], axis=1)
         self.heading_deg = np.degrees(np.mod(self.euler[:, 2], 2.0 * np.pi))
         self.course_deg = np.degrees(

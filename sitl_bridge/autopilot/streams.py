@@ -33,10 +33,12 @@ ONBOARD_RATES_HZ = MappingProxyType(
         "PING": 1.0,
         "HOME_POSITION": 0.5,
         "BATTERY_STATUS": 0.5,
+        "WIND_COV": 10.0,
     }
 )
 """PX4's onboard-mode (API link, port 14580+i) stream rates (px4-facts); GPS_RAW_INT streams at
-the simulated receiver's 5 Hz."""
+the simulated receiver's 5 Hz; WIND_COV only once there is a wind estimate
+(:mod:`.wind_estimate`)."""
 
 GCS_RATES_HZ = MappingProxyType(
     {
@@ -58,6 +60,7 @@ GCS_RATES_HZ = MappingProxyType(
         "BATTERY_STATUS": 0.5,
         "ESTIMATOR_STATUS": 0.5,
         "PING": 0.1,
+        "WIND_COV": 0.5,
     }
 )
 """Normal-mode (GCS link, port 18570+i) rates, with SITL's 50 Hz for position and attitude."""

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import frames
 from sitl_bridge.autopilot import modes
 from sitl_bridge.autopilot.snapshot import Snapshot
+from sitl_bridge.autopilot.wind_estimate import wind_cov
 
 if TYPE_CHECKING:
     from sitl_bridge.autopilot.view import AutopilotView
@@ -275,9 +276,11 @@ BUILDERS = {
     "SYSTEM_TIME": system_time,
     "TIMESYNC": timesync,
     "PING": ping,
+    "WIND_COV": wind_cov,
     "AUTOPILOT_VERSION": autopilot_version,
 }
-"""Message name → builder; REQUEST_MESSAGE can ask for any of these."""
+"""Message name → builder; REQUEST_MESSAGE can ask for any of these. A builder returns None
+when PX4 would have nothing to send (WIND_COV without a wind estimate)."""
 
 STREAMABLE = frozenset(BUILDERS) - {"AUTOPILOT_VERSION"}
 """What SET_MESSAGE_INTERVAL may schedule."""

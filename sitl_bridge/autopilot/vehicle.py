@@ -42,6 +42,7 @@ from sitl_bridge.autopilot.setup import Battery, Quirks, VehicleSetup
 from sitl_bridge.autopilot.snapshot import Snapshot
 from sitl_bridge.autopilot.streams import StreamSchedule
 from sitl_bridge.autopilot.timesync import TimeBase, timesync_reply
+from sitl_bridge.autopilot.wind_estimate import WindEstimate
 
 STATUSTEXT_REPEAT_S = 1.0
 """The same refusal STATUSTEXT goes out at most once per this many (simulated) seconds."""
@@ -108,6 +109,7 @@ class EmulatedPx4:
         self.hold_target: np.ndarray | None = None
         """Where the next Hold goes (DO_REPOSITION, or the takeoff altitude after Takeoff)."""
         self.hold_direct = False
+        self.wind_estimate = WindEstimate()
 
         overrides = {"MAV_SYS_ID": float(self.sysid), **setup.param_overrides}
         self.params = ParamStore(param_specs(plant.params), overrides, self._param_changed)
@@ -215,6 +217,7 @@ class EmulatedPx4:
             self.hold_direct = True
             self.commander.mode_done(NavState.HOLD)
         self.commander.update(self.now, landed, self.offboard_valid())
+        self.wind_estimate.update(landed, self.params["EKF2_DRAG_CTRL"] >= 1)
 
     def emit(self, snap: Snapshot, tick_link: Link | None = None) -> None:
         """Send what is due at ``snap.now_us``; with ``tick_link``, end with the lockstep tick."""

@@ -19,6 +19,7 @@ from sitl_bridge.autopilot.setup import Battery
 from sitl_bridge.autopilot.snapshot import Snapshot
 from sitl_bridge.autopilot.streams import StreamSchedule
 from sitl_bridge.autopilot.timesync import TimeBase
+from sitl_bridge.autopilot.wind_estimate import WindEstimate
 
 
 class AutopilotView(Protocol):
@@ -47,6 +48,7 @@ class AutopilotView(Protocol):
     ping_seq: int
     takeoff_request: float | None
     hold_target: np.ndarray | None
+    wind_estimate: WindEstimate
 
     def boot_us(self, now_us: int) -> int: ...
 
