@@ -8,6 +8,7 @@ import json
 import pytest
 
 from sitl_bridge.fleet.view.geometry import closest_pair, convex_hull
+from sitl_bridge.fleet.view.meshloss import LinkRules
 from sitl_bridge.fleet.view.model import FleetInfo, LiveFleet
 from sitl_bridge.fleet.view.replay import load_run
 from sitl_bridge.fleet.view.wire import WireError, parse_ack, parse_telemetry
@@ -130,7 +131,10 @@ def test_replay_frames_are_the_rows_at_or_before_the_time(tmp_path):
     assert replay.info.safety_distance_m == 0.5 and replay.info.roles["L1"] == "leader"
     frame = replay.frame(0.49)
     assert frame["vehicles"]["L1"]["position"] == [0.0, 0.0, 0.0]
-    assert frame["vehicles"]["F1"]["safety_interventions"] == 1 and frame["wind"] == [2, 0, 0]
+    assert frame["vehicles"]["F1"]["safety_interventions"] == 1
+    wind = frame["wind"]
+    assert wind["velocity"] == [2, 0, 0] and wind["source"] == "truth" and wind["speed"] == 2
+    assert wind["toward_deg"] == pytest.approx(90.0) and wind["from_deg"] == pytest.approx(270.0)
     late = replay.frame(99.0)
     assert late["t"] == 0.5 and late["vehicles"]["F1"]["safety_interventions"] == 2
     assert late["vehicles"]["L1"]["position"] == [0.0, 0.0, 1.0]
@@ -159,3 +163,59 @@ async def test_the_incoming_queue_keeps_one_telemetry_per_vehicle_and_every_stat
     while not q.empty():
         got.append((await q.get()).payload)
     assert got == [b"3", b"s1", b"a", b"s2"] and q.superseded == 2
+
+
+def test_the_fleet_wind_is_the_mean_estimate_and_none_is_no_estimate_not_zero():
+    f = LiveFleet(INFO)
+    f.on_message("quadfleet/mini/L1/telemetry", tm(1.0, [0.0, 0.0, 1.0]), 0.0)
+    snap = f.snapshot(0.1)
+    assert snap["wind"] is None and snap["vehicles"]["L1"]["wind"] is None  # PX4 sends none
+    west = {"velocity": [1.0, 1.0, 0.0], "age_s": 0.1}  # toward north-east
+    f.on_message("quadfleet/mini/L1/telemetry", tm(1.1, [0.0, 0.0, 1.0], wind=west), 0.2)
+    east = {"velocity": [2.0, 2.0, 0.0], "age_s": 0.1}
+    f.on_message("quadfleet/mini/L2/telemetry", tm(1.1, [2.0, 0.0, 1.0], wind=east), 0.2)
+    w = f.snapshot(0.3)["wind"]
+    assert w["velocity"] == [1.5, 1.5, 0.0] and w["vehicles"] == 2 and w["source"] == "estimate"
+    assert w["speed"] == pytest.approx(2.1213, abs=1e-4)
+    assert w["toward_deg"] == pytest.approx(45.0) and w["from_deg"] == pytest.approx(225.0)
+    stale = {"velocity": [9.0, 0.0, 0.0], "age_s": 6.0}  # PX4 stopped sending it 6 s ago
+    f.on_message("quadfleet/mini/L2/telemetry", tm(1.2, [2.0, 0.0, 1.0], wind=stale), 0.4)
+    assert f.snapshot(0.5)["wind"]["velocity"] == [1.0, 1.0, 0.0]
+    for bad, needle in (("calm", "wind: expected an object"), ({"velocity": [1]}, "wind.veloc")):
+        with pytest.raises(WireError, match=needle):
+            parse_telemetry(tm(1.0, [0, 0, 0], wind=bad))
+
+
+def test_a_mesh_link_losing_more_than_the_threshold_over_the_window_raises_its_banner():
+    rules = LinkRules(threshold=0.2, window_s=2.0, min_expected=20)
+    f = LiveFleet(INFO, links=rules)
+
+    def send(now, received, expected):
+        peers = {"L1": [received, expected], "L2": [expected, expected], "bogus": [1, "x"]}
+        f.on_message(
+            "quadfleet/mini/F1/telemetry", tm(now, [0, 0, 1.0], mesh={"peers": peers}), now
+        )
+
+    r = e = 0
+    for k in range(30):  # 3 s at 10 Hz, 5 packets per message, none lost
+        r, e = r + 5, e + 5
+        send(0.1 * k, r, e)
+    links = f.snapshot(3.0)["vehicles"]["F1"]["mesh_links"]
+    assert links["L1"]["loss"] == 0.0 and links["L2"]["degraded"] is False
+    assert "bogus" not in links and not [b for b in f.snapshot(3.0)["banners"]]
+    for k in range(30, 60):  # then L1 -> F1 loses 2 of every 5
+        r, e = r + 3, e + 5
+        send(0.1 * k, r, e)
+    snap = f.snapshot(6.0)
+    link = snap["vehicles"]["F1"]["mesh_links"]["L1"]
+    assert link["loss"] == pytest.approx(0.4) and link["degraded"] is True
+    assert link["total"] == pytest.approx(60 / 300) and link["expected"] == 100
+    (banner,) = [b for b in snap["banners"] if b["kind"] == "mesh_link"]
+    assert banner["text"] == ("F1: mesh link from L1 degraded, 40 % lost over 2 s (threshold 20 %)")
+    for k in range(60, 90):  # healed: the window forgets
+        r, e = r + 5, e + 5
+        send(0.1 * k, r, e)
+    assert f.snapshot(9.0)["vehicles"]["F1"]["mesh_links"]["L1"]["loss"] == 0.0
+    assert not [b for b in f.snapshot(9.0)["banners"] if b["kind"] == "mesh_link"]
+    send(9.0, 3, 3)  # L1's companion restarted: its counts begin again, no verdict yet
+    assert f.snapshot(9.0)["vehicles"]["F1"]["mesh_links"]["L1"]["loss"] is None

@@ -37,6 +37,14 @@ def add_parser(sub) -> None:
         "--lost-after", type=positive_float, default=3.0, metavar="S",
         help="live: a vehicle silent this long is lost (default 3 s)",
     )  # fmt: skip
+    v.add_argument(
+        "--mesh-loss", type=_percent, default=20.0, metavar="PCT",
+        help="live: a mesh link losing more than this over --mesh-window is degraded (default 20)",
+    )  # fmt: skip
+    v.add_argument(
+        "--mesh-window", type=positive_float, default=5.0, metavar="S",
+        help="live: the window mesh loss is measured over (default 5 s)",
+    )  # fmt: skip
     v.add_argument("--lifetime", type=positive_float, metavar="S", help="commands' lifetime")
     v.add_argument("--wait-ack", type=positive_float, default=10.0, metavar="S", help="default 10")
     v.add_argument("--config", type=Path, help="replay: the run's fleet file (safety distance)")
@@ -49,6 +57,13 @@ def _port(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
     if not 0 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"must be in 0..65535, got {value}")
+    return value
+
+
+def _percent(text: str) -> float:
+    value = positive_float(text)
+    if value >= 100.0:
+        raise argparse.ArgumentTypeError(f"must be below 100 %, got {text!r}")
     return value
 
 
@@ -75,6 +90,7 @@ def _live(args):
     from companion.config import ConfigError, load_fleet_config
     from sitl_bridge.fleet.command import operator_settings
     from sitl_bridge.fleet.view.live import CommandRules, Live
+    from sitl_bridge.fleet.view.meshloss import LinkRules
     from sitl_bridge.fleet.view.model import FleetInfo, LiveFleet
 
     config = load_fleet_config(args.source)
@@ -83,7 +99,8 @@ def _live(args):
     lifetime = settings.command_lifetime_s if args.lifetime is None else args.lifetime
     if not (math.isfinite(lifetime) and lifetime <= MAX_LIFETIME_S):
         raise ConfigError(f"--lifetime must be in (0, {MAX_LIFETIME_S:g}] s, got {lifetime:g}")
-    fleet = LiveFleet(FleetInfo.from_config(config), lost_after_s=args.lost_after)
+    links = LinkRules(threshold=args.mesh_loss / 100.0, window_s=args.mesh_window)
+    fleet = LiveFleet(FleetInfo.from_config(config), lost_after_s=args.lost_after, links=links)
     return Live(config, settings, fleet, CommandRules(lifetime, args.wait_ack))
 
 

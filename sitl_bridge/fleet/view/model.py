@@ -15,6 +15,7 @@ from typing import Any
 
 from companion.config import FleetConfig
 from sitl_bridge.fleet.view.geometry import closest_pair, convex_hull
+from sitl_bridge.fleet.view.meshloss import LinkRules, MeshLoss
 from sitl_bridge.fleet.view.wire import (
     WireError,
     parse_ack,
@@ -26,6 +27,9 @@ from sitl_bridge.fleet.view.wire import (
 AIRBORNE_M = 0.2
 """Height above which a vehicle counts for the separation banner (on the ground they sit close)."""
 _COMMAND_LOG = 20
+WIND_STALE_S = 5.0
+"""A wind estimate older than this (its age at the companion plus the telemetry's) is none:
+PX4 streams it at 10 Hz, and a lockstep fleet on a loaded box may run at 0.1 of real time."""
 
 
 @dataclass(frozen=True)
@@ -81,9 +85,13 @@ class _Command:
 class LiveFleet:
     """The live state; one per ``fleet view --mqtt`` process."""
 
-    def __init__(self, info: FleetInfo, *, lost_after_s: float = 3.0) -> None:
+    def __init__(
+        self, info: FleetInfo, *, lost_after_s: float = 3.0, links: LinkRules | None = None
+    ) -> None:
         self.info = info
         self.lost_after_s = lost_after_s
+        self.mesh_loss = MeshLoss(links or LinkRules())
+        """Per-neighbour loss over the recent window (:mod:`.meshloss`)."""
         self._vehicles = {vid: _Vehicle() for vid in info.ids}
         self._commands: deque[_Command] = deque(maxlen=_COMMAND_LOG)
         self.messages = 0
@@ -111,6 +119,8 @@ class LiveFleet:
                 self._vehicles[vid].received_wall = now
                 if tm["wall_time"] is not None:
                     self.arrival_lag_s.append(now - tm["wall_time"])
+                if "peers" in tm["mesh"]:
+                    self.mesh_loss.update(vid, tm["mesh"]["peers"], now)
             elif kind == "status":
                 self._vehicles[vid].status = parse_status(payload)
             else:
@@ -171,7 +181,7 @@ class LiveFleet:
             vehicles[vid] = self._vehicle(vid, v, now)
         snap = frame_summary(self.info, vehicles)
         snap["mode"] = "live"
-        snap["banners"] = banners(self.info, vehicles, snap["closest"])
+        snap["banners"] = banners(self.info, vehicles, snap["closest"], self.mesh_loss.rules)
         snap["commands"] = [_command_json(c) for c in self._commands]
         snap["input"] = {
             "messages": self.messages,
@@ -189,6 +199,10 @@ class LiveFleet:
         out["seen"] = v.telemetry is not None
         if v.telemetry is not None:
             out.update(vehicle_fields(v.telemetry))
+            wind = out["wind"]
+            if wind is not None and (wind["age_s"] or 0.0) + (age or 0.0) > WIND_STALE_S:
+                out["wind"] = None  # the autopilot stopped sending it: no estimate now
+        out["mesh_links"] = {k: w.to_json() for k, w in self.mesh_loss.links(vid).items()}
         # A clean exit (landed, mission over) is offline but not lost; a dead companion's last
         # will (clean: false) or silence while it should be talking is.
         died = out["status"] == "offline" and status.get("clean") is not True
@@ -217,11 +231,15 @@ def vehicle_fields(tm: dict[str, Any]) -> dict[str, Any]:
         "safety_interventions": tm.get("safety_interventions"),
         "seq": tm.get("seq"),
         "wall_time": tm.get("wall_time"),
+        "wind": tm.get("wind"),
     }
 
 
-def frame_summary(info: FleetInfo, vehicles: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Mission time, the leaders' hull, the closest pair: what live and replay share."""
+def frame_summary(
+    info: FleetInfo, vehicles: dict[str, dict[str, Any]], wind_source: str = "estimate"
+) -> dict[str, Any]:
+    """Mission time, the leaders' hull, the closest pair, the wind: what live and replay
+    share. ``wind_source``: ``estimate`` (the autopilots', live) or ``truth`` (states.csv)."""
     placed = {
         vid: v["position"]
         for vid, v in vehicles.items()
@@ -240,14 +258,38 @@ def frame_summary(info: FleetInfo, vehicles: dict[str, dict[str, Any]]) -> dict[
         "vehicles": vehicles,
         "hull": [list(p) for p in hull],
         "closest": closest,
-        "wind": None,
+        "wind": fleet_wind(vehicles, wind_source),
+    }
+
+
+def fleet_wind(vehicles: dict[str, dict[str, Any]], source: str) -> dict[str, Any] | None:
+    """The mean of the vehicles' wind (those not lost that have one), or None: no estimate.
+    Speed and compass directions are horizontal (``toward_deg``: where it blows, 0 = north)."""
+    vectors = [
+        v["wind"]["velocity"] for v in vehicles.values() if v.get("wind") and not v.get("lost")
+    ]
+    if not vectors:
+        return None
+    mean = [sum(w[k] for w in vectors) / len(vectors) for k in range(3)]
+    toward = math.degrees(math.atan2(mean[0], mean[1])) % 360.0
+    return {
+        "velocity": mean,
+        "speed": math.hypot(mean[0], mean[1]),
+        "toward_deg": toward,
+        "from_deg": (toward + 180.0) % 360.0,
+        "vehicles": len(vectors),
+        "source": source,
     }
 
 
 def banners(
-    info: FleetInfo, vehicles: dict[str, dict[str, Any]], closest: dict | None
+    info: FleetInfo,
+    vehicles: dict[str, dict[str, Any]],
+    closest: dict | None,
+    links: LinkRules | None = None,
 ) -> list[dict[str, str]]:
-    """The warnings: a vehicle lost, a pair below the safety distance, a mesh link degraded."""
+    """The warnings: a vehicle lost, a pair below the safety distance, a mesh neighbour lost or
+    a mesh link's loss above ``links.threshold`` over its window."""
     out = []
     for vid, v in vehicles.items():
         if v.get("lost"):
@@ -268,7 +310,21 @@ def banners(
             out.append(
                 {"kind": "mesh", "vehicle": vid, "text": f"{vid}: mesh lost {', '.join(lost)}"}
             )
+    for vid, v in vehicles.items():
+        if links is None or v.get("lost"):
+            continue
+        for sender, link in sorted((v.get("mesh_links") or {}).items()):
+            if link["degraded"] and sender not in lost_ids(v):
+                text = (
+                    f"{vid}: mesh link from {sender} degraded, {100 * link['loss']:.0f} % lost "
+                    f"over {links.window_s:g} s (threshold {100 * links.threshold:g} %)"
+                )
+                out.append({"kind": "mesh_link", "vehicle": vid, "text": text})
     return out
+
+
+def lost_ids(v: dict[str, Any]) -> list[str]:
+    return (v.get("mesh") or {}).get("lost") or []
 
 
 def _verdict(ack: dict[str, Any]) -> str:

@@ -65,20 +65,14 @@ class Replay:
         """The states of ``states.csv`` at the last sample at or before ``t`` (clamped)."""
         t = min(max(t, self.t0), self.t1)
         vehicles: dict[str, dict[str, Any]] = {}
-        winds = []
         for vid, tr in self._tracks.items():
             k = max(0, int(np.searchsorted(tr.t, t + 1e-9, side="right")) - 1)
             vehicles[vid] = _row(vid, self.info.roles[vid], tr, k)
-            wind = vehicles[vid].pop("_wind")
-            if wind is not None and None not in wind:
-                winds.append(wind)
-        snap = frame_summary(self.info, vehicles)
+        snap = frame_summary(self.info, vehicles, wind_source="truth")
         snap["mode"] = "replay"
         snap["t"] = t
         snap["banners"] = banners(self.info, vehicles, snap["closest"])
         snap["commands"] = []
-        if winds:
-            snap["wind"] = [float(np.mean([w[i] for w in winds])) for i in range(3)]
         return snap
 
 
@@ -95,6 +89,7 @@ def _row(vid: str, role: str, tr: _Track, k: int) -> dict[str, Any]:
         values = [get(n) for n in names]
         return None if all(v is None for v in values) else values
 
+    wind = vec("wind_x", "wind_y", "wind_z")
     gains = [g for g in (get("k_x"), get("k_y"), get("k_z"), get("k_yaw")) if g is not None]
     return {
         "id": vid,
@@ -113,7 +108,7 @@ def _row(vid: str, role: str, tr: _Track, k: int) -> dict[str, Any]:
         "mesh": {},
         "link": {},
         "errors": [],
-        "_wind": vec("wind_x", "wind_y", "wind_z"),
+        "wind": None if wind is None or None in wind else {"velocity": wind, "age_s": 0.0},
     }
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import time
@@ -91,6 +92,7 @@ async def _info(request: web.Request) -> web.Response:
             **source.fleet.info.to_json(),
             "broker": source.broker.url,
             "lost_after_s": source.fleet.lost_after_s,
+            "mesh_loss": dataclasses.asdict(source.fleet.mesh_loss.rules),
             "actions": list(ACTIONS),
         }
     else:

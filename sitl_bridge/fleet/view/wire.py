@@ -110,6 +110,7 @@ def parse_telemetry(payload: bytes) -> dict[str, Any]:
         out[key] = _vector(body, key, n)
     out["link"] = _link(body.get("link"))
     out["mesh"] = _mesh(body.get("mesh"))
+    out["wind"] = _wind(body.get("wind"))
     extra = body.get("extra") if isinstance(body.get("extra"), dict) else {}
     out["safety_interventions"] = _number(extra, "safety_interventions")
     return out
@@ -142,12 +143,40 @@ def _mesh(mesh: Any) -> dict[str, Any]:
                 for k, v in list(table.items())[:_MAX_LIST]
                 if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
             }
+    peers = mesh.get("peers")
+    if isinstance(peers, dict):
+        out["peers"] = {
+            _line(k)[:64]: [v[0], v[1]]
+            for k, v in list(peers.items())[:_MAX_LIST]
+            if isinstance(v, list) and len(v) == 2 and all(_count(x) for x in v)
+        }
     dropped = mesh.get("dropped")
     if isinstance(dropped, dict):
         out["dropped"] = sum(
             v for v in dropped.values() if isinstance(v, int) and not isinstance(v, bool)
         )
     return out
+
+
+def _count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**53
+
+
+def _wind(wind: Any) -> dict[str, Any] | None:
+    """The autopilot's wind estimate (ENU m/s), drawn: absent or null is "no estimate", a
+    malformed one refuses the message."""
+    if wind is None:
+        return None
+    if not isinstance(wind, dict):
+        raise WireError(f"wind: expected an object, got {type(wind).__name__}")
+    try:
+        velocity = _vector(wind, "velocity", 3)
+    except WireError as exc:
+        raise WireError(f"wind.{exc}") from None
+    if velocity is None or None in velocity:
+        return None
+    age = _number(wind, "age_s")
+    return {"velocity": velocity, "age_s": None if age is None else max(0.0, age)}
 
 
 def _safe_number(body: dict, key: str) -> float | None:

@@ -41,7 +41,7 @@ async function start() {
 function buildRows(info) {
   const body = document.querySelector("#vehicles tbody");
   const fields = ["role", "phase", "autopilot_mode", "armed", "link", "t", "x", "y", "z",
-    "error_m", "gain", "safety", "mesh"];
+    "error_m", "gain", "safety", "wind", "mesh", "loss"];
   for (const vid of info.ids) {
     const tr = document.createElement("tr");
     tr.dataset.vehicle = vid;
@@ -187,13 +187,31 @@ function header(snap) {
       `broker ${snap.broker.url} disconnected: ${snap.broker.error}`;
     $("broker").className = "tag " + (snap.broker.connected ? "ok" : "bad");
   }
-  $("wind").textContent = snap.wind ? `wind ${snap.wind.map((w) => fmt(w, 2)).join(", ")} m/s` :
-    "wind – (not in telemetry)";
+  $("wind").textContent = windText(snap);
+  $("wind").dataset.state = snap.wind ? "estimate" : "none";
   if (snap.input) {
     $("input").textContent = `${snap.input.messages} msgs` +
       (snap.input.superseded ? `, ${snap.input.superseded} superseded` : "") + (snap.input.malformed ?
       `, ${snap.input.malformed} malformed (last: ${snap.input.last_error})` : "");
   }
+}
+
+function windText(snap) {
+  const w = snap.wind;
+  if (!w) return snap.mode === "live" ? "wind: no estimate (no autopilot sends one)" : "wind: not in states.csv";
+  const what = w.source === "truth" ? "simulated, states.csv" :
+    `PX4 estimate, ${w.vehicles} of ${state.info.ids.length} vehicles`;
+  return `wind ${fmt(w.speed, 2)} m/s from ${fmt(w.from_deg, 0)}° (${what})`;
+}
+
+function pct(x) { return x == null ? "–" : `${(100 * x).toFixed(0)}%`; }
+
+function lossCell(v) {
+  const links = Object.entries(v.mesh_links || {});
+  const text = links.map(([k, l]) => `${k} ${pct(l.loss)}`).join(" ");
+  const title = links.map(([k, l]) =>
+    `${k}: ${pct(l.loss)} over the window (${l.expected} expected), ${pct(l.total)} since its first packet`).join("\n");
+  return { text: text || "–", title, bad: links.some(([, l]) => l.degraded) };
 }
 
 function banner(list) {
@@ -220,6 +238,9 @@ function rows(snap) {
       armed: v.armed == null ? "–" : v.armed ? "yes" : "no", link, t: fmt(v.t, 2),
       x: fmt(p[0]), y: fmt(p[1]), z: fmt(p[2]), error_m: fmt(v.error_m), gain: fmt(v.gain, 2),
       safety: v.safety_interventions ?? "–", mesh: meshText || "–",
+      wind: v.wind ? `${fmt(Math.hypot(v.wind.velocity[0], v.wind.velocity[1]), 2)} m/s` :
+        v.seen ? "no estimate" : "–",
+      loss: lossCell(v).text,
     };
     for (const [k, text] of Object.entries(cells)) {
       const td = tr.querySelector(`td[data-field="${k}"]`);
@@ -228,6 +249,9 @@ function rows(snap) {
     const meshCell = tr.querySelector('td[data-field="mesh"]');
     meshCell.className = mesh.lost && mesh.lost.length ? "mesh-bad" : "";
     meshCell.title = ages.map(([k, a]) => `${k} ${fmt(a, 3)} s`).join("\n"); // every age on hover
+    const loss = lossCell(v), lossTd = tr.querySelector('td[data-field="loss"]');
+    lossTd.className = loss.bad ? "mesh-bad" : "";
+    lossTd.title = loss.title;
     tr.classList.toggle("lost", !!v.lost);
     tr.classList.toggle("closest", !!(pair && pair.below && (pair.a === v.id || pair.b === v.id)));
   }
@@ -307,7 +331,24 @@ function plot(svg, snap, vs, b, i, j, [u0, u1], [w0, w1], top) {
       `<circle cx="${x}" cy="${y}" r="5" fill="${color}"/>`);
     parts.push(`<text x="${x + 7}" y="${y - 7}" font-size="11" fill="${color}" data-label="${escape(v.id)}">${escape(v.id)}</text>`);
   }
+  if (top) parts.push(windArrow(snap.wind, W));
   svg.innerHTML = parts.join("");
+}
+
+// The wind in the top view's corner: an arrow where it blows (screen up = north), its length
+// growing with the speed (full at 5 m/s); a crossed circle when there is no estimate.
+function windArrow(w, W) {
+  const cx = W - 40, cy = 40, R = 28;
+  const ring = `<circle cx="${cx}" cy="${cy}" r="${R}" fill="#ffffffcc" stroke="#8a94a6"/>`;
+  if (!w) {
+    return `<g data-wind-arrow="none">${ring}<text x="${cx}" y="${cy + 4}" font-size="10" text-anchor="middle" fill="#5a6478">no wind</text>` +
+      `<text x="${cx}" y="${cy + 15}" font-size="10" text-anchor="middle" fill="#5a6478">estimate</text></g>`;
+  }
+  const len = 6 + (R - 8) * Math.min(1, w.speed / 5);
+  return `<g data-wind-arrow="${fmt(w.toward_deg, 1)}" transform="rotate(${w.toward_deg.toFixed(1)} ${cx} ${cy})">${ring}` +
+    `<line x1="${cx}" y1="${cy + len}" x2="${cx}" y2="${cy - len}" stroke="#0b6e4f" stroke-width="3"/>` +
+    `<path d="M${cx - 6},${cy - len + 8}L${cx},${cy - len}L${cx + 6},${cy - len + 8}" fill="none" stroke="#0b6e4f" stroke-width="3"/></g>` +
+    `<text x="${cx}" y="${cy + R + 12}" font-size="11" text-anchor="middle" fill="#0b6e4f">${fmt(w.speed, 1)} m/s</text>`;
 }
 
 start();
