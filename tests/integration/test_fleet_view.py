@@ -15,7 +15,14 @@ as its own process and the browser (Playwright driving apt's Chromium) watches i
 - F2's companion SIGKILLed at 8 s: its last will reaches the page, which raises the "F2 lost
   (offline)" banner (the silence rule is set to 120 s here, so only the will can raise it);
 - afterwards ``fleet view OUT`` replays the run: scrubbed to 6.0 s, the table shows the states
-  of ``states.csv`` at that time (to the displayed 3 decimals).
+  of ``states.csv`` at that time (to the displayed 3 decimals);
+- wind: the fleet flies in a steady 1 m/s from 225° with drag fusion on (``EKF2_DRAG_CTRL`` 1),
+  so every emulated PX4 streams WIND_COV once airborne. Before take-off the page says "no
+  estimate"; at 4 and 6 s the wind shown (the mean of the companions' relayed estimates, header
+  text and the top view's arrow) is the fleet file's within WIND_TOLERANCE; the replay shows
+  states.csv's wind the same way;
+- mesh loss: at 4 and 6 s every vehicle's row shows its loss from each of the 3 others
+  (``--mesh-window 10``), at most 5 % on loopback, and no link-degraded banner.
 
 The screenshot of the live page (banner raised) goes to the test's directory, and to
 ``docs/img/fleet-view.png`` (the README's) with ``QUADFLEET_UPDATE_SCREENSHOT=1``, so that a run
@@ -29,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -61,6 +69,10 @@ KEY = "7c" * 32
 SCREENSHOT = REPO / "docs" / "img" / "fleet-view.png"
 """The README's screenshot, refreshed by a run with ``QUADFLEET_UPDATE_SCREENSHOT=1``."""
 WALL_BUDGET_S = 400.0
+WIND = {"speed": 1.0, "from_deg": 225.0}
+WIND_TOLERANCE = {"speed_m_s": 0.02, "deg": 1.0}
+"""The emulated estimate is the plant's steady wind (no gusts: sigma 0), shown to 2 decimals of
+a m/s and whole degrees: the bounds are the display's rounding plus margin."""
 
 
 def write_fleet(directory: Path, base: int, broker: Mosquitto) -> Path:
@@ -83,8 +95,12 @@ def write_fleet(directory: Path, base: int, broker: Mosquitto) -> Path:
         "bind_base_port": base + 20,
         "gcs": False,
         "lockstep_timeout_s": 5.0,
-        "params": {"COM_DISARM_LAND": 0.5},
+        "params": {"COM_DISARM_LAND": 0.5, "EKF2_DRAG_CTRL": 1},
     }
+    d["wind"] = {
+        "model": "von_karman", "start_s": 0.0, "mean_speed_m_s": WIND["speed"],
+        "mean_from_deg": WIND["from_deg"], "sigma_m_s": [0.0, 0.0, 0.0],
+    }  # fmt: skip
     d["link"] = {"start_at_s": START_AT_S, "arm_lead_s": 2.5, "land_at_end": False}
     d["mqtt"] = {
         "url": broker.url(),
@@ -118,10 +134,13 @@ SHOWN_JS = """() => {
     const cell = (f) => tr.querySelector(`td[data-field="${f}"]`).textContent;
     const v = snap.vehicles[tr.dataset.vehicle] || {};
     rows[tr.dataset.vehicle] = {t: v.t ?? null, x: cell('x'), y: cell('y'), z: cell('z'),
-                                phase: cell('phase'), lost: tr.classList.contains('lost')};
+                                phase: cell('phase'), lost: tr.classList.contains('lost'),
+                                wind: cell('wind'), loss: cell('loss')};
   }
   return {t: snap.t, rows, banner: document.getElementById('banner').innerText,
-          bannerShown: !document.getElementById('banner').hidden};
+          bannerShown: !document.getElementById('banner').hidden,
+          wind: document.getElementById('wind').innerText,
+          arrow: document.querySelector('#top [data-wind-arrow]')?.dataset.windArrow ?? null};
 }"""
 
 
@@ -161,7 +180,9 @@ def flight(tmp_path_factory, port_block) -> Iterator[dict]:  # noqa: F811
         # for seconds of wall time without dying (lockstep waits for it), which the default
         # 3 s silence rule would rightly report, but not what this test is about.
         view = stack.enter_context(
-            ViewServer(str(config), "--lost-after", "120", log=root / "view.log")
+            ViewServer(
+                str(config), "--lost-after", "120", "--mesh-window", "10", log=root / "view.log"
+            )
         )
         b = stack.enter_context(browser())
         page = b.new_page(viewport={"width": 1500, "height": 880})
@@ -224,6 +245,9 @@ def _stop(proc: subprocess.Popen) -> None:
 def _script(page, notes: dict, done: threading.Event) -> None:
     """What the operator does while the fleet flies (mission times as the page shows them)."""
     ids = ("L1", "L2", "F1", "F2")
+    notes["before_takeoff"] = wait_page(
+        page, lambda s: all(s["rows"][v]["phase"] != "–" for v in ids), "every vehicle", done
+    )
     for at in SAMPLE_AT:
         s = wait_page(
             page,
@@ -320,3 +344,44 @@ def test_a_replay_scrubs_to_a_time_and_shows_the_states_of_states_csv(flight):
         k = int(np.searchsorted(gt[vid]["t"], s["t"] + 1e-9, side="right")) - 1
         for a in "xyz":
             assert abs(float(row[a]) - gt[vid][a][k]) <= 0.0006, (vid, a, row, gt[vid][a][k])
+
+
+WIND_TEXT = re.compile(r"wind (\d+\.\d+) m/s from (\d+)° \((.*)\)")
+
+
+def _wind_agrees(text: str, arrow: str | None, source: str) -> tuple[float, float]:
+    m = WIND_TEXT.fullmatch(text)
+    assert m, text
+    speed, from_deg = float(m.group(1)), float(m.group(2))
+    assert m.group(3) == source, text
+    assert abs(speed - WIND["speed"]) <= WIND_TOLERANCE["speed_m_s"], text
+    assert abs(from_deg - WIND["from_deg"]) <= WIND_TOLERANCE["deg"], text
+    toward = (WIND["from_deg"] + 180.0) % 360.0
+    assert arrow is not None and abs(float(arrow) - toward) <= WIND_TOLERANCE["deg"], arrow
+    return speed, from_deg
+
+
+def test_wind_shown_agrees_with_the_fleet_file_and_none_before_take_off_is_no_estimate(flight):
+    pre = flight["before_takeoff"]
+    on_ground = [r["z"] == "–" or float(r["z"]) < 0.05 for r in pre["rows"].values()]
+    assert all(on_ground), pre["rows"]  # not flown yet (no position yet, or on the ground)
+    assert pre["wind"] == "wind: no estimate (no autopilot sends one)", pre["wind"]
+    assert pre["arrow"] == "none" and pre["rows"]["L1"]["wind"] == "no estimate", pre
+    for s in flight["samples"][1:]:  # 4 and 6 s: every vehicle airborne once
+        speed, from_deg = _wind_agrees(s["wind"], s["arrow"], "PX4 estimate, 4 of 4 vehicles")
+        assert all(r["wind"] == f"{WIND['speed']:.2f} m/s" for r in s["rows"].values()), s
+    r = flight["replay"]
+    _wind_agrees(r["wind"], r["arrow"], "simulated, states.csv")
+    print(f"\nwind shown {speed:.2f} m/s from {from_deg:.0f}° (fleet file {WIND})")
+
+
+def test_per_neighbour_mesh_loss_is_shown_for_every_other_vehicle(flight):
+    ids = ("L1", "L2", "F1", "F2")
+    for s in flight["samples"][1:]:
+        for vid, row in s["rows"].items():
+            parts = row["loss"].split(" ")
+            cells = dict(zip(parts[::2], parts[1::2], strict=True))
+            assert set(cells) == set(ids) - {vid}, (vid, row["loss"])
+            for sender, text in cells.items():
+                assert text.endswith("%") and 0 <= int(text[:-1]) <= 5, (vid, sender, text)
+        assert "degraded" not in s["banner"], s["banner"]
