@@ -3,16 +3,17 @@ asserts on time.
 
 Run: ``.venv/bin/python -m pytest tests/bench/bench_view.py -q -s``.
 
-A real Mosquitto, a real ``fleet view`` process and a real headless Chromium (Playwright):
-this process publishes, for each of the 32 vehicles of ``fleet new --leaders 4 --followers
-28``, telemetry shaped as a companion's (every key the companion sends, its mesh ages of 31
-neighbours included) at 10 Hz, the vehicles spread over the 100 ms period as unsynchronised
-companions are, each stamped with its publish time (``wall_time``, as the bus does). The page
-records, for every telemetry message it draws, the time from that stamp to the frame's DOM
-being built (``window.fleetView.lags``; one machine, one clock). Printed: the lag's
-percentiles over the measured window, its median in the first and the last quarter of it (a
-view falling behind grows from one to the other), frames drawn per second and the share of
-published messages drawn (the page skips states rather than queueing them: flow control).
+A real Mosquitto, a real ``fleet view`` process and a real headless Chromium (Playwright): this
+process publishes, for each of the 32 vehicles of ``fleet new --leaders 4 --followers 28``,
+telemetry shaped as a companion's (every key the companion sends, its mesh ages and per-
+neighbour counts of 31 neighbours and a wind estimate included) at 10 Hz, the vehicles spread
+over the 100 ms period as unsynchronised companions are, each stamped with its publish time
+(``wall_time``, as the bus does). The page records, for every telemetry message it draws, the
+time from that stamp to the frame's DOM being built (``window.fleetView.lags``; one machine, one
+clock). Printed: the lag's percentiles over the measured window, its median in the first and the
+last quarter of it (a view falling behind grows from one to the other), frames drawn per second
+and the share of published messages drawn (the page skips states rather than queueing them: flow
+control).
 """
 
 from __future__ import annotations
@@ -58,7 +59,9 @@ def telemetry(vid: str, ids: list[str], seq: int, t: float, k: int) -> bytes:
                  "deadline_misses": 0},
         "mesh": {"lost": [], "datagrams": 31 * seq, "accepted": 31 * seq, "dropped": {},
                  "clock_offset_ms": {}, "clock_warning": [], "shed": {},
-                 "ages": {o: 0.02 for o in ids if o != vid}},
+                 "ages": {o: 0.02 for o in ids if o != vid},
+                 "peers": {o: [250 * seq, 250 * seq] for o in ids if o != vid}},
+        "wind": {"velocity": [0.7, 0.7, 0.0], "var_horiz": 0.05, "age_s": 0.05},
         "bus": {"received": 0, "queued": 0, "pending": None, "refused": {}},
         "extra": {"safety_interventions": 0},
     }  # fmt: skip

@@ -98,13 +98,16 @@ def test_malformed_mqtt_payloads_are_counted_and_the_next_valid_one_is_drawn(tmp
                 while not get(view.url + "api/health")["broker_connected"]:
                     assert time.monotonic() < deadline, "the view never connected"
                     time.sleep(0.1)
-                for vid, kind, payload in HOSTILE:
+                # One at a time: a loaded view would otherwise let the next telemetry of the
+                # same topic supersede one still queued (LatestTelemetryQueue), never read.
+                sent = [*HOSTILE, ("F1", "telemetry", VALID)]
+                for k, (vid, kind, payload) in enumerate(sent, 1):
                     pub.publish(f"quadfleet/mini/{vid}/{kind}", payload, qos=1).wait_for_publish(10)
-                pub.publish("quadfleet/mini/F1/telemetry", VALID, qos=1).wait_for_publish(10)
-                deadline = time.monotonic() + 120
-                while (h := get(view.url + "api/health"))["messages"] < len(HOSTILE) + 1:
-                    assert time.monotonic() < deadline, h
-                    time.sleep(0.1)
+                    deadline = time.monotonic() + 120
+                    while (h := get(view.url + "api/health"))["messages"] < k:
+                        assert time.monotonic() < deadline, h
+                        time.sleep(0.05)
+                assert h["superseded"] == 0, h
             finally:
                 pub.loop_stop()
                 pub.disconnect()

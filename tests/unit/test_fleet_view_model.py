@@ -201,21 +201,21 @@ def test_a_mesh_link_losing_more_than_the_threshold_over_the_window_raises_its_b
         r, e = r + 5, e + 5
         send(0.1 * k, r, e)
     links = f.snapshot(3.0)["vehicles"]["F1"]["mesh_links"]
-    assert links["L1"]["loss"] == 0.0 and links["L2"]["degraded"] is False
+    assert links["L1"][0] == 0.0 and links["L2"][3] is False
     assert "bogus" not in links and not [b for b in f.snapshot(3.0)["banners"]]
     for k in range(30, 60):  # then L1 -> F1 loses 2 of every 5
         r, e = r + 3, e + 5
         send(0.1 * k, r, e)
     snap = f.snapshot(6.0)
-    link = snap["vehicles"]["F1"]["mesh_links"]["L1"]
-    assert link["loss"] == pytest.approx(0.4) and link["degraded"] is True
-    assert link["total"] == pytest.approx(60 / 300) and link["expected"] == 100
+    loss, total, expected, degraded = snap["vehicles"]["F1"]["mesh_links"]["L1"]
+    assert loss == pytest.approx(0.4) and degraded is True
+    assert total == pytest.approx(60 / 300) and expected == 100
     (banner,) = [b for b in snap["banners"] if b["kind"] == "mesh_link"]
     assert banner["text"] == ("F1: mesh link from L1 degraded, 40 % lost over 2 s (threshold 20 %)")
     for k in range(60, 90):  # healed: the window forgets
         r, e = r + 5, e + 5
         send(0.1 * k, r, e)
-    assert f.snapshot(9.0)["vehicles"]["F1"]["mesh_links"]["L1"]["loss"] == 0.0
+    assert f.snapshot(9.0)["vehicles"]["F1"]["mesh_links"]["L1"][0] == 0.0
     assert not [b for b in f.snapshot(9.0)["banners"] if b["kind"] == "mesh_link"]
     send(9.0, 3, 3)  # L1's companion restarted: its counts begin again, no verdict yet
-    assert f.snapshot(9.0)["vehicles"]["F1"]["mesh_links"]["L1"]["loss"] is None
+    assert f.snapshot(9.0)["vehicles"]["F1"]["mesh_links"]["L1"][0] is None

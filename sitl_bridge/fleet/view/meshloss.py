@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
 
 @dataclass(frozen=True)
@@ -29,60 +28,61 @@ class LinkRules:
     """Fewest packets expected within the window for a verdict."""
 
 
-@dataclass(frozen=True)
-class LinkLoss:
-    """One link as the receiver reports it."""
-
-    loss: float | None
-    """Loss over the window (None: fewer than ``min_expected`` packets expected in it)."""
-    total: float | None
-    """Loss since the sender's first packet (None: nothing expected yet)."""
-    expected: int
-    """Packets expected within the window."""
-    degraded: bool
-    """``loss`` above the threshold."""
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "loss": self.loss,
-            "total": self.total,
-            "expected": self.expected,
-            "degraded": self.degraded,
-        }
+LinkLoss = list
+"""One link as the snapshot carries it (compact: 32 vehicles have 992 links):
+``[loss, total, expected, degraded]``: the loss over the window (None with fewer than
+``min_expected`` packets expected in it), the loss since the sender's first packet (None before
+any), the packets expected within the window, and whether ``loss`` is above the threshold."""
 
 
 class MeshLoss:
-    """Every receiver's per-sender windows."""
+    """Every receiver's window of counts: one entry per telemetry message (its whole
+    ``mesh.peers``), so a message costs one append and a few arithmetic steps per link."""
 
     def __init__(self, rules: LinkRules) -> None:
         self.rules = rules
-        self._history: dict[tuple[str, str], deque[tuple[float, int, int]]] = {}
+        self._history: dict[str, deque[tuple[float, dict[str, list[int]]]]] = {}
         self._links: dict[str, dict[str, LinkLoss]] = {}
 
     def update(self, receiver: str, peers: dict[str, list[int]], now: float) -> None:
         """One telemetry message's ``mesh.peers`` of ``receiver``, arrived at ``now``."""
-        out = {}
-        for sender, (received, expected) in peers.items():
-            out[sender] = self._link(receiver, sender, received, expected, now)
-        self._links[receiver] = out
-
-    def _link(self, rx: str, tx: str, received: int, expected: int, now: float) -> LinkLoss:
-        history = self._history.setdefault((rx, tx), deque())
-        if history and (received < history[-1][1] or expected < history[-1][2]):
-            history.clear()  # a restart: the counts began again
-        history.append((now, received, expected))
+        history = self._history.setdefault(receiver, deque())
+        history.append((now, peers))
+        if len(history) >= 2 and _went_back(history[-2][1], peers):
+            history.clear()  # a restarted sender or receiver: every window begins again
+            history.append((now, peers))
         start = now - self.rules.window_s
         while len(history) >= 2 and history[1][0] <= start:
             history.popleft()
-        _, r0, e0 = history[0]
-        span = expected - e0
-        loss = None
-        if span >= self.rules.min_expected:
-            loss = min(1.0, max(0.0, 1.0 - (received - r0) / span))
-        total = min(1.0, max(0.0, 1.0 - received / expected)) if expected > 0 else None
-        degraded = loss is not None and loss > self.rules.threshold
-        return LinkLoss(loss, total, span, degraded)
+        base = history[0][1]
+        least, threshold = self.rules.min_expected, self.rules.threshold
+        out: dict[str, LinkLoss] = {}
+        for sender, (received, expected) in peers.items():
+            r0, e0 = base.get(sender, (received, expected))
+            span = expected - e0
+            if received < r0 or span < 0:  # restarted within the window: counts began again
+                r0, e0, span = received, expected, 0
+            loss = None
+            if span >= least:
+                loss = round(min(1.0, max(0.0, 1.0 - (received - r0) / span)), 4)
+            total = round(1.0 - received / expected, 4) if expected > received else 0.0
+            out[sender] = [
+                loss,
+                total if expected else None,
+                span,
+                loss is not None and loss > threshold,
+            ]
+        self._links[receiver] = out
 
     def links(self, receiver: str) -> dict[str, LinkLoss]:
-        """The receiver's links as of its newest telemetry (empty before any)."""
+        """The receiver's links as of its newest telemetry (empty before any); shared, not
+        copied (snapshots only serialise it)."""
         return self._links.get(receiver, {})
+
+
+def _went_back(before: dict[str, list[int]], now: dict[str, list[int]]) -> bool:
+    for sender, (received, expected) in now.items():
+        old = before.get(sender)
+        if old is not None and (received < old[0] or expected < old[1]):
+            return True
+    return False

@@ -202,7 +202,7 @@ class LiveFleet:
             wind = out["wind"]
             if wind is not None and (wind["age_s"] or 0.0) + (age or 0.0) > WIND_STALE_S:
                 out["wind"] = None  # the autopilot stopped sending it: no estimate now
-        out["mesh_links"] = {k: w.to_json() for k, w in self.mesh_loss.links(vid).items()}
+        out["mesh_links"] = self.mesh_loss.links(vid)
         # A clean exit (landed, mission over) is offline but not lost; a dead companion's last
         # will (clean: false) or silence while it should be talking is.
         died = out["status"] == "offline" and status.get("clean") is not True
@@ -313,10 +313,10 @@ def banners(
     for vid, v in vehicles.items():
         if links is None or v.get("lost"):
             continue
-        for sender, link in sorted((v.get("mesh_links") or {}).items()):
-            if link["degraded"] and sender not in lost_ids(v):
+        for sender, (loss, _total, _n, degraded) in sorted((v.get("mesh_links") or {}).items()):
+            if degraded and sender not in lost_ids(v):
                 text = (
-                    f"{vid}: mesh link from {sender} degraded, {100 * link['loss']:.0f} % lost "
+                    f"{vid}: mesh link from {sender} degraded, {100 * loss:.0f} % lost "
                     f"over {links.window_s:g} s (threshold {100 * links.threshold:g} %)"
                 )
                 out.append({"kind": "mesh_link", "vehicle": vid, "text": text})

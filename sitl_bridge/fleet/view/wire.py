@@ -146,9 +146,9 @@ def _mesh(mesh: Any) -> dict[str, Any]:
     peers = mesh.get("peers")
     if isinstance(peers, dict):
         out["peers"] = {
-            _line(k)[:64]: [v[0], v[1]]
+            k: v
             for k, v in list(peers.items())[:_MAX_LIST]
-            if isinstance(v, list) and len(v) == 2 and all(_count(x) for x in v)
+            if len(k) <= 64 and k.isprintable() and _counts(v)
         }
     dropped = mesh.get("dropped")
     if isinstance(dropped, dict):
@@ -158,8 +158,12 @@ def _mesh(mesh: Any) -> dict[str, Any]:
     return out
 
 
-def _count(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**53
+def _counts(value: Any) -> bool:
+    """``[received, expected]``: two integers, 0 <= received <= expected < 2**53."""
+    if type(value) is not list or len(value) != 2:
+        return False
+    r, e = value
+    return type(r) is int and type(e) is int and 0 <= r <= e < 2**53
 
 
 def _wind(wind: Any) -> dict[str, Any] | None:

@@ -208,10 +208,11 @@ function pct(x) { return x == null ? "–" : `${(100 * x).toFixed(0)}%`; }
 
 function lossCell(v) {
   const links = Object.entries(v.mesh_links || {});
-  const text = links.map(([k, l]) => `${k} ${pct(l.loss)}`).join(" ");
-  const title = links.map(([k, l]) =>
-    `${k}: ${pct(l.loss)} over the window (${l.expected} expected), ${pct(l.total)} since its first packet`).join("\n");
-  return { text: text || "–", title, bad: links.some(([, l]) => l.degraded) };
+  // each link: [loss over the window, loss since the first packet, expected in the window, degraded]
+  const text = links.map(([k, [loss]]) => `${k} ${pct(loss)}`).join(" ");
+  const title = links.map(([k, [loss, total, n]]) =>
+    `${k}: ${pct(loss)} over the window (${n} expected), ${pct(total)} since its first packet`).join("\n");
+  return { text: text || "–", title, bad: links.some(([, l]) => l[3]) };
 }
 
 function banner(list) {
