@@ -209,10 +209,11 @@ function pct(x) { return x == null ? "–" : `${(100 * x).toFixed(0)}%`; }
 function lossCell(v) {
   const links = Object.entries(v.mesh_links || {});
   // each link: [loss over the window, loss since the first packet, expected in the window, degraded]
-  const text = links.map(([k, [loss]]) => `${k} ${pct(loss)}`).join(" ");
+  // one unbreakable "L1 0%" per link, so a narrow cell wraps between links only
+  const html = links.map(([k, [loss]]) => `<span class="link">${escape(k)} ${pct(loss)}</span>`).join(" ");
   const title = links.map(([k, [loss, total, n]]) =>
     `${k}: ${pct(loss)} over the window (${n} expected), ${pct(total)} since its first packet`).join("\n");
-  return { text: text || "–", title, bad: links.some(([, l]) => l[3]) };
+  return { html: html || "–", title, bad: links.some(([, l]) => l[3]) };
 }
 
 function banner(list) {
@@ -241,7 +242,6 @@ function rows(snap) {
       safety: v.safety_interventions ?? "–", mesh: meshText || "–",
       wind: v.wind ? `${fmt(Math.hypot(v.wind.velocity[0], v.wind.velocity[1]), 2)} m/s` :
         v.seen ? "no estimate" : "–",
-      loss: lossCell(v).text,
     };
     for (const [k, text] of Object.entries(cells)) {
       const td = tr.querySelector(`td[data-field="${k}"]`);
@@ -251,6 +251,7 @@ function rows(snap) {
     meshCell.className = mesh.lost && mesh.lost.length ? "mesh-bad" : "";
     meshCell.title = ages.map(([k, a]) => `${k} ${fmt(a, 3)} s`).join("\n"); // every age on hover
     const loss = lossCell(v), lossTd = tr.querySelector('td[data-field="loss"]');
+    if (lossTd.dataset.html !== loss.html) { lossTd.innerHTML = loss.html; lossTd.dataset.html = loss.html; }
     lossTd.className = loss.bad ? "mesh-bad" : "";
     lossTd.title = loss.title;
     tr.classList.toggle("lost", !!v.lost);
