@@ -378,7 +378,8 @@ class Companion:
         out["bus"] = {"received": got, "queued": s.queued, "pending": pending, "refused": s.refused}
         if loop.stats.non_finite_commands:
             errors.append(f"control: {loop.stats.non_finite_commands} non-finite commands replaced")
-        wind = wind_telemetry(ap.telemetry, time.monotonic())
+        state = ap.state
+        wind = wind_telemetry(ap.telemetry, time.monotonic(), state and state.received_monotonic)
         if wind is not None:  # absent = the autopilot sends no estimate (not a calm)
             out["wind"] = wind
         out["errors"] = errors

@@ -115,9 +115,11 @@ def yaw_rate_from_attitude(att) -> float:
     return -ned
 
 
-def wind_telemetry(t: Telemetry, now: float) -> dict | None:
+def wind_telemetry(t: Telemetry, now: float, state_at: float | None = None) -> dict | None:
     """The wind estimate for the operator's telemetry (world ENU, m/s), or None when the
-    autopilot never sent one or sent a non-finite one: no estimate, never a zero."""
+    autopilot never sent one or sent a non-finite one: no estimate, never a zero.
+    ``behind_s``: how much older it is than the autopilot's newest state (``state_at``), which
+    says whether the autopilot still sends it even while a lockstep clock stands still."""
     msg = t.wind
     if msg is None:
         return None
@@ -129,4 +131,5 @@ def wind_telemetry(t: Telemetry, now: float) -> dict | None:
         "velocity": [float(v) for v in frames.ned_to_enu(np.array(ned, dtype=float))],
         "var_horiz": variance,
         "age_s": round(max(0.0, now - t.wind_at), 3),
+        "behind_s": None if state_at is None else round(max(0.0, state_at - t.wind_at), 3),
     }

@@ -26,9 +26,10 @@ def test_wind_cov_is_kept_and_relayed_in_world_enu():
     assert ap.ingest(_hb(real), AP, at=1.0) == 1
     assert wind_telemetry(ap.telemetry, 1.0) is None  # PX4 sent none: no estimate
     assert ap.ingest(_wind(real, 1.2, -0.5, 0.25), AP, at=2.0) == 1
-    out = wind_telemetry(ap.telemetry, 2.5)
+    out = wind_telemetry(ap.telemetry, 2.5, state_at=2.25)
     assert out["velocity"] == pytest.approx([-0.5, 1.2, -0.25])  # ENU: east, north, up
     assert out["var_horiz"] == pytest.approx(0.05) and out["age_s"] == pytest.approx(0.5)
+    assert out["behind_s"] == pytest.approx(0.25)  # older than the newest state by that much
     body = telemetry_body({"t": 1.0, "mode": "flying", "wind": out})
     assert json.loads(dumps(body))["wind"]["velocity"] == pytest.approx([-0.5, 1.2, -0.25])
 

@@ -178,9 +178,12 @@ def test_the_fleet_wind_is_the_mean_estimate_and_none_is_no_estimate_not_zero():
     assert w["velocity"] == [1.5, 1.5, 0.0] and w["vehicles"] == 2 and w["source"] == "estimate"
     assert w["speed"] == pytest.approx(2.1213, abs=1e-4)
     assert w["toward_deg"] == pytest.approx(45.0) and w["from_deg"] == pytest.approx(225.0)
-    stale = {"velocity": [9.0, 0.0, 0.0], "age_s": 6.0}  # PX4 stopped sending it 6 s ago
+    stale = {"velocity": [9.0, 0.0, 0.0], "age_s": 6.0, "behind_s": 5.9}  # PX4 stopped it
     f.on_message("quadfleet/mini/L2/telemetry", tm(1.2, [2.0, 0.0, 1.0], wind=stale), 0.4)
     assert f.snapshot(0.5)["wind"]["velocity"] == [1.0, 1.0, 0.0]
+    paused = {"velocity": [3.0, 3.0, 0.0], "age_s": 9.0, "behind_s": 0.1}  # a lockstep pause
+    f.on_message("quadfleet/mini/L2/telemetry", tm(1.2, [2.0, 0.0, 1.0], wind=paused), 0.6)
+    assert f.snapshot(0.7)["wind"]["velocity"] == [2.0, 2.0, 0.0]
     for bad, needle in (("calm", "wind: expected an object"), ({"velocity": [1]}, "wind.veloc")):
         with pytest.raises(WireError, match=needle):
             parse_telemetry(tm(1.0, [0, 0, 0], wind=bad))

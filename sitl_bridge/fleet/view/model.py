@@ -28,8 +28,10 @@ AIRBORNE_M = 0.2
 """Height above which a vehicle counts for the separation banner (on the ground they sit close)."""
 _COMMAND_LOG = 20
 WIND_STALE_S = 5.0
-"""A wind estimate older than this (its age at the companion plus the telemetry's) is none:
-PX4 streams it at 10 Hz, and a lockstep fleet on a loaded box may run at 0.1 of real time."""
+"""A wind estimate this much older than its autopilot's newest state (``behind_s``; without it,
+its age at the companion plus the telemetry's) is none: the autopilot stopped sending it. PX4
+streams it at 10 Hz, and a lockstep fleet on a loaded box may run at 0.1 of real time; a
+lockstep clock standing still ages neither (a silent vehicle is the lost rule's)."""
 
 
 @dataclass(frozen=True)
@@ -200,7 +202,7 @@ class LiveFleet:
         if v.telemetry is not None:
             out.update(vehicle_fields(v.telemetry))
             wind = out["wind"]
-            if wind is not None and (wind["age_s"] or 0.0) + (age or 0.0) > WIND_STALE_S:
+            if wind is not None and _wind_stale(wind, age):
                 out["wind"] = None  # the autopilot stopped sending it: no estimate now
         out["mesh_links"] = self.mesh_loss.links(vid)
         # A clean exit (landed, mission over) is offline but not lost; a dead companion's last
@@ -209,6 +211,12 @@ class LiveFleet:
         silent = age is not None and age > self.lost_after_s and out.get("phase") != "done"
         out["lost"] = died or (silent and out["status"] != "offline")
         return out
+
+
+def _wind_stale(wind: dict[str, Any], telemetry_age: float | None) -> bool:
+    if wind["behind_s"] is not None:
+        return wind["behind_s"] > WIND_STALE_S
+    return (wind["age_s"] or 0.0) + (telemetry_age or 0.0) > WIND_STALE_S
 
 
 def vehicle_fields(tm: dict[str, Any]) -> dict[str, Any]:

@@ -179,8 +179,12 @@ def _wind(wind: Any) -> dict[str, Any] | None:
         raise WireError(f"wind.{exc}") from None
     if velocity is None or None in velocity:
         return None
-    age = _number(wind, "age_s")
-    return {"velocity": velocity, "age_s": None if age is None else max(0.0, age)}
+    age, behind = _number(wind, "age_s"), _number(wind, "behind_s")
+    return {
+        "velocity": velocity,
+        "age_s": None if age is None else max(0.0, age),
+        "behind_s": None if behind is None else max(0.0, behind),
+    }
 
 
 def _safe_number(body: dict, key: str) -> float | None:
