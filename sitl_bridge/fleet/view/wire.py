@@ -110,6 +110,7 @@ def parse_telemetry(payload: bytes) -> dict[str, Any]:
         out[key] = _vector(body, key, n)
     out["link"] = _link(body.get("link"))
     out["mesh"] = _mesh(body.get("mesh"))
+    out["wind"] = _wind(body.get("wind"))
     extra = body.get("extra") if isinstance(body.get("extra"), dict) else {}
     out["safety_interventions"] = _number(extra, "safety_interventions")
     return out
@@ -142,12 +143,48 @@ def _mesh(mesh: Any) -> dict[str, Any]:
                 for k, v in list(table.items())[:_MAX_LIST]
                 if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
             }
+    peers = mesh.get("peers")
+    if isinstance(peers, dict):
+        out["peers"] = {
+            k: v
+            for k, v in list(peers.items())[:_MAX_LIST]
+            if len(k) <= 64 and k.isprintable() and _counts(v)
+        }
     dropped = mesh.get("dropped")
     if isinstance(dropped, dict):
         out["dropped"] = sum(
             v for v in dropped.values() if isinstance(v, int) and not isinstance(v, bool)
         )
     return out
+
+
+def _counts(value: Any) -> bool:
+    """``[received, expected]``: two integers, 0 <= received <= expected < 2**53."""
+    if type(value) is not list or len(value) != 2:
+        return False
+    r, e = value
+    return type(r) is int and type(e) is int and 0 <= r <= e < 2**53
+
+
+def _wind(wind: Any) -> dict[str, Any] | None:
+    """The autopilot's wind estimate (ENU m/s), drawn: absent or null is "no estimate", a
+    malformed one refuses the message."""
+    if wind is None:
+        return None
+    if not isinstance(wind, dict):
+        raise WireError(f"wind: expected an object, got {type(wind).__name__}")
+    try:
+        velocity = _vector(wind, "velocity", 3)
+    except WireError as exc:
+        raise WireError(f"wind.{exc}") from None
+    if velocity is None or None in velocity:
+        return None
+    age, behind = _number(wind, "age_s"), _number(wind, "behind_s")
+    return {
+        "velocity": velocity,
+        "age_s": None if age is None else max(0.0, age),
+        "behind_s": None if behind is None else max(0.0, behind),
+    }
 
 
 def _safe_number(body: dict, key: str) -> float | None:
