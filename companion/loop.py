@@ -192,11 +192,13 @@ class ControlLoop:
             brake_acc, _, _ = last_line(brake(own.velocity)[None, :], np.zeros(1), self._limits)
             acceleration = brake_acc[0]
             command[:3] = acceleration
+        self._state.acceleration[self.index] = command
+        # The mesh first: in lockstep the bridge steps once every setpoint is in, so each
+        # neighbour's state of this tick is then already queued at every receiver, and their
+        # wait for it no longer races a sender preempted between its two sends.
+        self._broadcast(t, own, stage, phase, decision, healthy, command)
         self.ap.send_acceleration(acceleration, yaw_rate, own.time_boot_ms)
         latency = time.monotonic() - own.received_monotonic
-
-        self._state.acceleration[self.index] = command
-        self._broadcast(t, own, stage, phase, decision, healthy, command)
         step = LoopStep(
             t if t is not None else float("nan"),
             own.time_boot_ms,
