@@ -296,15 +296,8 @@ class Companion:
         and as a ``mesh_summary`` event of the flight recorder."""
         line, drops = summary_line(self.mesh)
         log.log(logging.WARNING if drops else logging.INFO, "mesh at exit: %s", line)
-        if self.loop is not None and self.loop.lockstep:
-            # > 0: some tick computed before a neighbour's previous state was in, so this run
-            # may differ from another with the same seed (docs/lockstep.md)
-            waits = self.loop.stats.lockstep_mesh_waits_timed_out
-            log.log(
-                logging.WARNING if waits else logging.INFO,
-                "lockstep mesh waits timed out: %d",
-                waits,
-            )
+        if self.loop is not None:
+            self.loop.log_lockstep_waits()
         recorder = self.loop.recorder if self.loop is not None else None
         if recorder is not None:
             recorder.event(self.director.mission_time() or math.nan, "mesh_summary", line)

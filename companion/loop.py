@@ -168,6 +168,14 @@ class ControlLoop:
             await self._tick(own, late)
             self.director.pacer.ticked(own.time_boot_ms / 1000.0)
 
+    def log_lockstep_waits(self) -> None:
+        """At exit in lockstep: N > 0 ticks computed before a neighbour's previous state was
+        in, so this run may differ from another with the same seed (docs/lockstep.md)."""
+        if self.lockstep:
+            waits = self.stats.lockstep_mesh_waits_timed_out
+            how = log.warning if waits else log.info
+            how("lockstep mesh waits timed out: %d", waits)
+
     async def _tick(self, own: OwnState, late_s: float = 0.0) -> None:
         started = time.monotonic()
         t = self.director.mission_time()

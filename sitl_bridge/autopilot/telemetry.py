@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import frames
 from sitl_bridge.autopilot import modes
 from sitl_bridge.autopilot.snapshot import Snapshot
-from sitl_bridge.autopilot.wind_estimate import wind_cov
+from sitl_bridge.autopilot.wind_estimate import CONVERGED_VARIANCE
 
 if TYPE_CHECKING:
     from sitl_bridge.autopilot.view import AutopilotView
@@ -253,6 +253,17 @@ def autopilot_version(v: AutopilotView, s: Snapshot, i: int):
     return mavlink.MAVLink_autopilot_version_message(
         caps, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x3185, 0x0011, uid, [0] * 18
     )
+
+
+def wind_cov(v: AutopilotView, s: Snapshot, i: int):
+    """WIND_COV, or None while PX4 would publish no wind (nothing is sent)."""
+    if not v.wind_estimate.active:
+        return None
+    north, east, _ = frames.enu_to_ned(s.wind_enu[i])
+    return mavlink.MAVLink_wind_cov_message(
+        v.boot_us(s.now_us), float(north), float(east), 0.0, CONVERGED_VARIANCE, 0.0,
+        float(s.lla[i, 2] + v.alt_lift), 0.0, 0.0,
+    )  # fmt: skip
 
 
 BUILDERS = {

@@ -14,16 +14,6 @@ other streams), horizontal only, with a fixed converged variance.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-from pymavlink.dialects.v20 import common as mavlink
-
-from companion import frames
-
-if TYPE_CHECKING:
-    from sitl_bridge.autopilot.snapshot import Snapshot
-    from sitl_bridge.autopilot.view import AutopilotView
-
 CONVERGED_VARIANCE = 0.05
 """``var_horiz`` sent, (m/s)²: a converged drag-fusion estimate's north + east variance."""
 
@@ -43,14 +33,3 @@ class WindEstimate:
             self.active = False
         elif not landed:
             self.active = True
-
-
-def wind_cov(v: AutopilotView, s: Snapshot, i: int):
-    """WIND_COV, or None while PX4 would publish no wind (nothing is sent)."""
-    if not v.wind_estimate.active:
-        return None
-    north, east, _ = frames.enu_to_ned(s.wind_enu[i])
-    return mavlink.MAVLink_wind_cov_message(
-        v.boot_us(s.now_us), float(north), float(east), 0.0, CONVERGED_VARIANCE, 0.0,
-        float(s.lla[i, 2] + v.alt_lift), 0.0, 0.0,
-    )  # fmt: skip
