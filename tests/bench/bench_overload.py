@@ -9,10 +9,12 @@ on ports 25500-25907 (tests/bench/sitl_fleet.py).
 Printed: ``loop_ms`` p50/p99 over every companion's flying rows (LOCAL_POSITION_NED off the
 socket -> setpoint sent), deadline misses (rows starting over a period late), the watchdog's
 unhealthy events (``loop unhealthy`` log lines, preflight included; each in flight is a PX4
-Hold) and the share of rows it judged unhealthy, the largest height above the highest desired
-height (bridge ground truth against each vehicle's flight-log ``zd``), the closest airborne
-pair, containment RMS and the run's failures. ``report(run_dir, ids, period_ms)`` scores any
-``fleet sitl`` run directory.
+Hold) and the share of rows it judged unhealthy, the largest distance from the desired point
+while flying (from ``SETTLE_S`` on: followers start up to 2.4 m from their containment points)
+and from the hold point while holding (flight logs), the largest height above the highest
+desired height (bridge ground truth against each vehicle's flight-log ``zd``), the closest
+airborne pair, containment RMS and the run's failures. ``report(run_dir, ids, period_ms)``
+scores any ``fleet sitl`` run directory.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ REPO = Path(__file__).resolve().parents[2]
 SECONDS = float(os.environ.get("BENCH_OVERLOAD_SECONDS", "30"))
 BURNERS = int(os.environ.get("BENCH_OVERLOAD_BURNERS", "2"))
 BASE_PORT = 25500
+SETTLE_S = 10.0
+"""The paper's settle time: from here the desired path is where a vehicle must be."""
 
 
 def _burn(cpu: int) -> None:
@@ -77,9 +81,35 @@ def _flight_log(out: Path, vid: str) -> tuple[list[str], list[list[str]]]:
     return read_flight_log(logs[-1]) if logs else ([], [])
 
 
+def _deviations(header, rows, off_path: float, off_hold: float) -> tuple[float, float]:
+    """Largest distance of the vehicle (its flight log's own state) from its desired point
+    while flying the law, and from where each hold began while holding (issue 15's 1 m)."""
+    col = {name: header.index(name) for name in ("t", "mode", "x", "y", "z", "xd", "yd", "zd")}
+    hold_at = None
+    for r in rows:
+        if len(r) != len(header):
+            continue
+        try:
+            p = np.array([float(r[col[k]]) for k in ("x", "y", "z")])
+            d = np.array([float(r[col[k]]) for k in ("xd", "yd", "zd")])
+        except ValueError:
+            continue
+        mode = r[col["mode"]]
+        if mode == "holding":
+            hold_at = p if hold_at is None else hold_at
+            off_hold = max(off_hold, float(np.linalg.norm(p - hold_at)))
+            continue
+        hold_at = None
+        settled = float(r[col["t"]]) >= SETTLE_S if r[col["t"]] not in ("", "nan") else False
+        if mode == "flying" and settled and np.isfinite(d).all():
+            off_path = max(off_path, float(np.linalg.norm(p - d)))
+    return off_path, off_hold
+
+
 def report(out: Path, ids: list[str], period_ms: float) -> dict:
     """The figures of one run directory (see the module docstring)."""
     loop_ms, late, unhealthy, rows_n, holds, excess = [], 0, 0, 0, {}, -math.inf
+    off_path, off_hold = 0.0, 0.0
     truth = _truth(out)
     for vid in ids:
         header, rows = _flight_log(out, vid)
@@ -94,6 +124,7 @@ def report(out: Path, ids: list[str], period_ms: float) -> dict:
             rows_n += len(flying)
         text = (out / "logs" / f"{vid}.log").read_text(errors="replace")
         holds[vid] = text.count("loop unhealthy")
+        off_path, off_hold = _deviations(header, rows, off_path, off_hold)
         zd = column(header, rows, "zd")
         zd = zd[np.isfinite(zd)]
         if vid in truth and zd.size:
@@ -109,6 +140,8 @@ def report(out: Path, ids: list[str], period_ms: float) -> dict:
         "unhealthy_events": holds,
         "unhealthy_rows_pct": 100.0 * unhealthy / rows_n if rows_n else math.nan,
         "max_height_excess_m": excess,
+        "max_off_desired_path_m": off_path,
+        "max_off_hold_point_m": off_hold,
         "closest_pair_m": _closest(truth) if truth else math.nan,
         "containment_rms_m": metrics.get("containment_error_rms_m"),
         "failures": metrics.get("failures", []),
