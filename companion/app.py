@@ -147,7 +147,7 @@ class Companion:
                 mesh=mesh,
                 policy=policy,
                 recorder=recorder,
-                safety=safety_filter(config),
+                safety=safety_filter(config, lockstep=options.lockstep),
                 health=LoopHealth.for_fleet(config),
             )
             mqtt = parse_mqtt_section(config)

@@ -12,10 +12,16 @@ from companion.control.safety.settings import FilterKind, SafetySettings
 from companion.settings import PX4_COM_OF_LOSS_T_S, AutopilotAction, parse_link_section
 
 
-def parse_safety_section(config: FleetConfig) -> SafetySettings:
-    """``[safety]`` of a fleet file -> :class:`SafetySettings`; one-line ConfigError on bad keys."""
+def parse_safety_section(config: FleetConfig, *, exact_ticks: bool = False) -> SafetySettings:
+    """``[safety]`` of a fleet file -> :class:`SafetySettings`; one-line ConfigError on bad keys.
+
+    ``exact_ticks``: the runner's control ticks are exactly one period apart (``fleet sim``,
+    lockstep), so a broadcast command stays in force one period after its stamp; that is then
+    the default of ``command_hold_s`` (0 otherwise: a realtime tick may run late, docs/safety.md).
+    """
     r = TableReader(config.subsystem_tables.get("safety", {}), "safety")
     d = SafetySettings()
+    period = 1.0 / config.controller.rate_hz
     kind = r.string("filter", d.filter.value, choices=[k.value for k in FilterKind])
     out = SafetySettings(
         filter=FilterKind(kind),
@@ -35,6 +41,9 @@ def parse_safety_section(config: FleetConfig) -> SafetySettings:
         silent_brake_m_s2=r.number("silent_brake_m_s2", d.silent_brake_m_s2, positive=True),
         silent_hold_m=r.number("silent_hold_m", d.silent_hold_m, non_negative=True),
         **_silent_failsafe(config),
+        command_hold_s=r.number(
+            "command_hold_s", period if exact_ticks else 0.0, non_negative=True, maximum=period
+        ),
         radius_m=r.number("radius_m", d.radius_m, positive=True),
         polygon_sides=r.integer("polygon_sides", d.polygon_sides, minimum=8, maximum=64),
     )

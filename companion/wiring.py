@@ -20,8 +20,10 @@ def latency_samples(config: FleetConfig, mesh: MeshSettings) -> int:
     return int(min(2_000_000, max(8192, per_s * (config.mission.duration_s + 60.0))))
 
 
-def safety_filter(config: FleetConfig) -> SafetyFilter | None:
-    settings = parse_safety_section(config)
+def safety_filter(config: FleetConfig, *, lockstep: bool = False) -> SafetyFilter | None:
+    """The vehicle's safety filter (None when off or alone); lockstep ticks are exact, so a
+    neighbour's broadcast command is known to hold for one period (docs/safety.md)."""
+    settings = parse_safety_section(config, exact_ticks=lockstep)
     if not settings.enabled or len(config.vehicles) < 2:
         return None
     return SafetyFilter(settings, config.controller.limits, config.fleet.safety_distance_m)

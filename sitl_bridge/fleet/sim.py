@@ -61,8 +61,9 @@ class SimResult:
 
 
 def build_safety_filter(config: FleetConfig) -> SafetyFilter | None:
-    """The fleet's safety filter, or None with ``[safety] filter = "off"``."""
-    settings = parse_safety_section(config)
+    """The fleet's safety filter, or None with ``[safety] filter = "off"``; the simulator's
+    ticks are exact, so a broadcast command is known to hold for one period."""
+    settings = parse_safety_section(config, exact_ticks=True)
     if not settings.enabled:
         return None
     return SafetyFilter(settings, config.controller.limits, config.fleet.safety_distance_m)

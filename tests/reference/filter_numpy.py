@@ -93,8 +93,14 @@ class SafetyFilter:
         """Advance the actuation model to ``t`` and take the snapshot the rows are built from."""
         n = len(state.yaw)
         command = state.acceleration[:, :3]
+        ages = np.asarray(ages, dtype=float)
         self.model.update(t, command)
         flat_p, flat_v = self.model.predicted_state(state.position, state.velocity)
+        fresh, lag_error = self._freshness(t, ages)
+        if fresh.any():
+            prev_p, prev_v = self.model.predicted_state_at_previous(state.position, state.velocity)
+            flat_p = np.where(fresh[:, None], prev_p, flat_p)
+            flat_v = np.where(fresh[:, None], prev_v, flat_v)
         self.last_fleet = Fleet(
             flat_position=flat_p,
             flat_velocity=flat_v,
@@ -106,8 +112,30 @@ class SafetyFilter:
             cooperative=(
                 np.ones(n, dtype=bool) if cooperative is None else np.asarray(cooperative, bool)
             ),
+            fresh=fresh,
+            lag_error=lag_error,
         )
         return self.last_fleet
+
+    _unknown_until = None
+
+    def _freshness(self, t: float, ages: np.ndarray):
+        """Issue 12's fresh states, as companion/control/safety/filter.py decides them."""
+        n, tol = len(ages), 1e-6
+        hold, previous = self.settings.command_hold_s, self.model.previous
+        if self._unknown_until is None or len(self._unknown_until) != n or previous is None:
+            self._unknown_until = np.full(n, float(t))
+            return np.zeros(n, dtype=bool), np.zeros((n, 2))
+        t_prev = previous[0]
+        known = (ages == 0.0) | ((np.abs(ages - (t - t_prev)) <= tol) & (ages <= hold + tol))
+        self._unknown_until = np.where(known, self._unknown_until, float(t))
+        lag, theta = float(self.model.lag[0]), float(self.model.delay[0])
+        clean = self._unknown_until <= t_prev - float(self.model.delay.max()) + tol
+        since = np.maximum(t_prev - self._unknown_until - theta, 0.0)
+        error_v = lag * self.command_change_m_s2 * np.exp(-since / lag) if lag else np.zeros(n)
+        fresh = known & (ages > 0.0) & clean & (error_v < self.command_change_m_s2 * ages)
+        error_v = np.where(fresh, error_v, 0.0)
+        return fresh, np.column_stack([error_v, error_v * theta])
 
     def rows(self, own: Sequence[int] | np.ndarray, fleet: Fleet) -> PairRows:
         """The barrier rows of ``own`` against everyone in ``fleet`` (what :meth:`filter` keeps)."""

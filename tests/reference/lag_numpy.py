@@ -39,9 +39,13 @@ class ActuationModel:
         self._gain_dt = -1.0
         self._gain_value = np.ones(3)
 
+    previous: tuple[float, np.ndarray] | None = None
+    """(time, estimate) of the update before the last one (issue 12)."""
+
     def reset(self) -> None:
         """Forget everything: the next update assumes every vehicle in steady state."""
         self.estimate = None
+        self.previous = None
         self._lo = self._hi = 0
 
     def update(self, t: float, commands: np.ndarray) -> None:
@@ -54,6 +58,7 @@ class ActuationModel:
             self._start_buf[0], self._command_buf[0] = t - float(self.delay.max()) - 1.0, u
             self._lo, self._hi = 0, 1
             self._t = float(t)
+            self.previous = None
             return
         horizon = self._t - float(self.delay.max())  # the oldest moment still needed below
         drop = int(np.searchsorted(self._starts, horizon + TIME_TOL, side="right")) - 1
@@ -70,6 +75,7 @@ class ActuationModel:
         self._hi += 1
         delayed = self._active_at(self._t - self.delay)  # (N, 3) what reached the autopilot
         gain = self._gain(t - self._t)
+        self.previous = (self._t, self.estimate)
         self.estimate = self.estimate + gain * (delayed - self.estimate)
         self._t = float(t)
 
@@ -98,21 +104,30 @@ class ActuationModel:
         index = np.clip(index, 0, len(starts) - 1)
         return self._commands[index, :, np.arange(3)].T  # (3, N) -> (N, 3)
 
+    def predicted_state_at_previous(self, position: np.ndarray, velocity: np.ndarray):
+        """(y, y') theta ahead of the previous update (issue 12), None before there is one."""
+        if self.previous is None:
+            return None
+        return self._predicted(position, velocity, self.previous[1], self.previous[0])
+
     def predicted_state(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
         """(y, y') of every vehicle theta ahead, from the commands already in the pipe."""
-        lag, delay = self.lag, self.delay
         acc = self.estimate if self.estimate is not None else np.zeros_like(velocity)
+        return self._predicted(position, velocity, acc, self._t)
+
+    def _predicted(self, position, velocity, acc, now: float) -> tuple:
+        lag, delay = self.lag, self.delay
         y = position + lag * velocity
         y_dot = velocity + lag * acc
         if not len(self._starts) or not delay.any():
             return y, y_dot
         starts = self._starts
-        ends = np.append(starts[1:], self._t)
-        lo = np.maximum(starts[:, None], self._t - delay[None, :])  # (H, 3)
+        ends = np.append(starts[1:], now)
+        lo = np.maximum(starts[:, None], now - delay[None, :])  # (H, 3)
         hi = np.maximum(ends[:, None], lo)
         width = hi - lo  # time each past command still has to act, per axis
         # A command sent at s acts at s + theta, i.e. for the last (t - s) of the horizon.
-        moment = 0.5 * ((self._t - lo) ** 2 - (self._t - hi) ** 2)
+        moment = 0.5 * ((now - lo) ** 2 - (now - hi) ** 2)
         first = np.einsum("hd,hnd->nd", width, self._commands)
         second = np.einsum("hd,hnd->nd", moment, self._commands)
         return y + y_dot * delay + second, y_dot + first

@@ -69,12 +69,23 @@ def pair_rows(
     if aged:
         # Row r knows only its own vehicle's commands: everyone else's may have moved since
         # their broadcast, including the other rows' vehicles of a batched (simulator) call.
-        change = np.full((len(own), n), command_change_m_s2)
+        # A fresh state's broadcast was in force over its whole age (issue 12): no change.
+        fresh = np.zeros(n, bool) if fleet.fresh is None else np.asarray(fleet.fresh, bool)
+        lag_err = np.zeros((n, 2)) if fleet.lag_error is None else np.asarray(fleet.lag_error)
+        change = np.where(fresh, 0.0, np.full((len(own), n), command_change_m_s2))
         change[np.arange(len(own)), own] = 0.0
         stale = np.where(silent, 0.0, ages)[None]
         err_j = np.where(silent[None], 0.0, change + delta)
         radius = radius + 0.5 * err_j * stale**2 + 0.5 * delta * (ages[own] ** 2)[:, None]
         err_v = err_j * stale + delta * ages[own][:, None]
+        if fresh.any():  # the actuation estimates' residual lag, own vehicle and other
+            mine_v = np.where(fresh[own], lag_err[own, 0], 0.0)[:, None]
+            mine_p = np.where(fresh[own], lag_err[own, 1] + lag_err[own, 0] * ages[own], 0.0)
+            theirs = fresh & ~silent
+            other_v = np.where(theirs, lag_err[:, 0], 0.0)[None]
+            other_p = np.where(theirs, lag_err[:, 1], 0.0)[None] + other_v * stale
+            radius = radius + (mine_p[:, None] + other_p)
+            err_v = err_v + (mine_v + other_v)
     growth_rate = 0.0
     if any_silent:
         reach, rate, accel = silent_reach(

@@ -64,7 +64,11 @@ def _fleet(rng, n: int, kind: str) -> Fleet:
             v[-2, 0] = np.nan
     flat_p = p + 0.08 * v
     flat_v = v + 0.08 * rng.normal(0.0, 1.0, (n, 3))
-    return Fleet(flat_p, flat_v, p, v, cmd, ages, landed, coop)
+    fresh, lag_error = None, None
+    if kind != "fresh" and rng.random() < 0.7:  # issue 12: states known to hold their command
+        fresh = rng.random(n) < 0.6
+        lag_error = rng.uniform(0.0, 0.05, (n, 2)) * (rng.random((n, 1)) < 0.5)
+    return Fleet(flat_p, flat_v, p, v, cmd, ages, landed, coop, fresh, lag_error)
 
 
 KINDS = ("fresh", "aged", "silent", "mixed")
@@ -74,8 +78,8 @@ KINDS = ("fresh", "aged", "silent", "mixed")
 @pytest.mark.parametrize("stops", [True, False])
 def test_pair_rows_kernel_equals_numpy_form(kind, stops):
     rng = np.random.default_rng(KINDS.index(kind) * 2 + stops)
-    settings = dataclasses.replace(SafetySettings(), silent_stops=stops)
     for trial in range(150):
+        settings = dataclasses.replace(SafetySettings(), silent_stops=stops)
         n = int(rng.integers(1, 12))
         fleet = _fleet(rng, n, kind)
         own = (
@@ -225,8 +229,8 @@ def test_safety_filter_equals_numpy_form():
     from tests.reference.filter_numpy import SafetyFilter as Reference
 
     rng = np.random.default_rng(21)
-    settings, limits = SafetySettings(), CommandLimits()
-    corrected = 0
+    settings, limits = SafetySettings(command_hold_s=0.02), CommandLimits()
+    corrected = fresh = 0
     for n, own in ((8, np.arange(8)), (8, np.array([3])), (3, np.array([0, 2]))):
         new, old = SafetyFilter(settings, limits, 0.2), Reference(settings, limits, 0.2)
         for k in range(120):
@@ -235,6 +239,8 @@ def test_safety_filter_equals_numpy_form():
             state.velocity[:] = rng.normal(0.0, 0.1 if k % 2 else 1.0, (n, 3))  # stalled: detours
             state.acceleration[:] = rng.normal(0.0, 2.0, (n, 4))
             ages = rng.uniform(0.0, 0.05, n) * (k % 3 == 0)
+            if 20 <= k < 60:  # one tick old: fresh once the model's history is clean (issue 12)
+                ages = np.where(rng.random(n) < 0.97, 0.01, 0.02)
             nominal = rng.uniform(-3.0, 3.0, (len(own), 3))
             got = new.filter(0.01 * k, own, state, ages, nominal)
             want = old.filter(0.01 * k, own, state.copy(), ages.copy(), nominal.copy())
@@ -242,4 +248,6 @@ def test_safety_filter_equals_numpy_form():
             for name in vars(want[1]):
                 assert same(getattr(got[1], name), getattr(want[1], name)), (k, name)
             corrected += int(want[1].intervened.sum())
+            fresh += int(new.last_fleet.fresh.sum())
     assert corrected > 100  # the QP and detour paths ran
+    assert fresh > 0  # and the fresh-state path

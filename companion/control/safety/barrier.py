@@ -62,6 +62,14 @@ class Fleet:
     """(N,) bool: declared landed, no longer an obstacle."""
     cooperative: np.ndarray
     """(N,) bool: runs this filter (takes its share of every pair)."""
+    fresh: np.ndarray | None = None
+    """(N,) bool: state stamped at the model's previous update with the command in force since
+    (a broadcast within its hold, the model's history of it complete): predicted from then, it
+    is extrapolated exactly, only the disturbance is uncertain (docs/safety.md, section 2).
+    None: no vehicle is."""
+    lag_error: np.ndarray | None = None
+    """(N, 2) for fresh vehicles, what the model's estimate of their actual acceleration may
+    still be off by, as errors of y' (m/s) and y (m) at the stamp; zeros elsewhere."""
 
 
 def pair_rows(
@@ -75,7 +83,8 @@ def pair_rows(
 
     Heard states are extrapolated over their age with their broadcast commands; how far the true
     acceleration may have moved from the broadcast meanwhile (``command_change_m_s2``, zero for
-    the own vehicles, whose commands are known) widens the keep-out radius and the velocity bound.
+    the own vehicles, whose commands are known, and for fresh states, whose broadcast was in
+    force all along) widens the keep-out radius and the velocity bound.
     """
     normal, bound, considered, h, silent = pair_kernel(
         np.asarray(own, dtype=np.int64),
@@ -112,6 +121,9 @@ def kernel_parameters(settings: SafetySettings, keep_out_m: float, change: float
 def fleet_arrays(fleet: Fleet) -> tuple[np.ndarray, ...]:
     """The kernel's view of ``fleet``: contiguous float and bool arrays, in field order."""
     f = fleet
+    n = len(f.ages)
+    fresh = np.zeros(n, dtype=np.bool_) if f.fresh is None else f.fresh
+    lag_error = np.zeros((n, 2)) if f.lag_error is None else f.lag_error
     return (
         *(
             np.ascontiguousarray(a, dtype=float)
@@ -119,6 +131,8 @@ def fleet_arrays(fleet: Fleet) -> tuple[np.ndarray, ...]:
         ),
         np.ascontiguousarray(f.landed, dtype=np.bool_),
         np.ascontiguousarray(f.cooperative, dtype=np.bool_),
+        np.ascontiguousarray(fresh, dtype=np.bool_),
+        np.ascontiguousarray(lag_error, dtype=float),
     )
 
 

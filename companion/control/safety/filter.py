@@ -25,6 +25,8 @@ from companion.control.settings import CommandLimits
 
 VIOLATION_TOL = 1e-9
 """A row counts as violated by the nominal command only beyond this, m/s^2."""
+AGE_TOL = 1e-6
+"""A state's age counts as one step (and within the hold) to this, s (sums of floats)."""
 ACTIVE_TOL = 1e-6
 """A row counts as active (binding) at the output within this, m/s^2 (the QP's tolerance)."""
 
@@ -74,6 +76,8 @@ class SafetyFilter:
         )
         self.last_fleet: Fleet | None = None
         """The snapshot of the last call (diagnostics and tests)."""
+        self._unknown_until: np.ndarray | None = None
+        """(N,) per vehicle, the end of the latest step whose command the model did not know."""
         self._parameters = kernel_parameters(
             settings, self.safety_distance_m + settings.margin_m, self.command_change_m_s2
         )
@@ -82,6 +86,7 @@ class SafetyFilter:
         """Forget the actuation model (after offboard was left, or the fleet restarted)."""
         self.model.reset()
         self.last_fleet = None
+        self._unknown_until = None
 
     def observe(
         self,
@@ -94,8 +99,14 @@ class SafetyFilter:
         """Advance the actuation model to ``t`` and take the snapshot the rows are built from."""
         n = len(state.yaw)
         command = state.acceleration[:, :3]
+        ages = np.asarray(ages, dtype=float)
         self.model.update(t, command)
         flat_p, flat_v = self.model.predicted_state(state.position, state.velocity)
+        fresh, lag_error = self._freshness(t, ages)
+        if fresh.any():
+            prev_p, prev_v = self.model.predicted_state_at_previous(state.position, state.velocity)
+            flat_p = np.where(fresh[:, None], prev_p, flat_p)
+            flat_v = np.where(fresh[:, None], prev_v, flat_v)
         self.last_fleet = Fleet(
             flat_position=flat_p,
             flat_velocity=flat_v,
@@ -107,8 +118,39 @@ class SafetyFilter:
             cooperative=(
                 np.ones(n, dtype=bool) if cooperative is None else np.asarray(cooperative, bool)
             ),
+            fresh=fresh,
+            lag_error=lag_error,
         )
         return self.last_fleet
+
+    def _freshness(self, t: float, ages: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which states are fresh (see :class:`Fleet`), and their estimates' residual lag.
+
+        Fresh: stamped at the model's previous update, within ``command_hold_s``, so the command
+        the model just recorded for the last step is the one the vehicle flew; and no command the
+        model did not know is still in its dead-time window. An unknown command (a late or lost
+        packet, a reset) leaves the estimate of the actual acceleration off by at most
+        ``command_change_m_s2``, decaying with the lag once it has passed the dead time.
+        """
+        n = len(ages)
+        hold, previous = self.settings.command_hold_s, self.model.previous
+        if self._unknown_until is None or len(self._unknown_until) != n or previous is None:
+            self._unknown_until = np.full(n, float(t))
+            return np.zeros(n, dtype=bool), np.zeros((n, 2))
+        t_prev = previous[0]
+        step = t - t_prev
+        known = (ages == 0.0) | ((np.abs(ages - step) <= AGE_TOL) & (ages <= hold + AGE_TOL))
+        self._unknown_until = np.where(known, self._unknown_until, float(t))
+        lag, delay = float(self.model.lag[0]), float(self.model.delay.max())
+        clean = self._unknown_until <= t_prev - delay + AGE_TOL
+        theta = float(self.model.delay[0])
+        since = np.maximum(t_prev - self._unknown_until - theta, 0.0)
+        off = self.command_change_m_s2 * np.exp(-since / lag) if lag > 0.0 else np.zeros(n)
+        velocity_error = lag * off  # y' = v + T a
+        # Fresh only where that beats assuming the command unknown over the whole age.
+        fresh = known & (ages > 0.0) & clean & (velocity_error < self.command_change_m_s2 * ages)
+        velocity_error = np.where(fresh, velocity_error, 0.0)
+        return fresh, np.column_stack([velocity_error, velocity_error * theta])
 
     def rows(self, own: Sequence[int] | np.ndarray, fleet: Fleet) -> PairRows:
         """The barrier rows of ``own`` against everyone in ``fleet`` (what :meth:`filter` keeps)."""

@@ -42,12 +42,16 @@ class ActuationModel:
         self._command_buf = np.zeros((0, 0, 3))
         self._lo = self._hi = 0
         self._t = 0.0
+        self.previous: tuple[float, np.ndarray] | None = None
+        """(time, estimate) of the update before the last one, None until there is one: what a
+        state stamped then is predicted from (:meth:`predicted_state_at_previous`)."""
         self._gain_dt = -1.0
         self._gain_value = np.ones(3)
 
     def reset(self) -> None:
         """Forget everything: the next update assumes every vehicle in steady state."""
         self.estimate = None
+        self.previous = None
         self._lo = self._hi = 0
 
     def update(self, t: float, commands: np.ndarray) -> None:
@@ -60,6 +64,7 @@ class ActuationModel:
             self._start_buf[0], self._command_buf[0] = t - float(self.delay.max()) - 1.0, u
             self._lo, self._hi = 0, 1
             self._t = float(t)
+            self.previous = None
             return
         horizon = self._t - float(self.delay.max())  # the oldest moment still needed below
         drop = count_at_or_before(self._starts, horizon + TIME_TOL) - 1
@@ -76,6 +81,7 @@ class ActuationModel:
         self._hi += 1
         # What reached the autopilot a dead time ago drives the lag.
         gain = self._gain(t - self._t)
+        self.previous = (self._t, self.estimate)
         self.estimate = lag_step(
             self.estimate, self._starts, self._commands, self._t, self.delay, gain, TIME_TOL
         )
@@ -96,6 +102,26 @@ class ActuationModel:
             self._gain_value = first_order_gain(self.lag, float(dt))
             self._gain_dt = dt
         return self._gain_value
+
+    def predicted_state_at_previous(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
+        """(y, y') theta ahead of the previous update, for states stamped then (None before).
+
+        The buffer still holds the commands a dead time before it (compaction keeps the one in
+        force then), so this is :meth:`predicted_state` evaluated one step earlier.
+        """
+        if self.previous is None:
+            return None
+        t_prev, acc = self.previous
+        return predicted(
+            np.ascontiguousarray(position, dtype=float),
+            np.ascontiguousarray(velocity, dtype=float),
+            np.ascontiguousarray(acc, dtype=float),
+            self.lag,
+            self.delay,
+            self._starts,
+            self._commands,
+            t_prev,
+        )
 
     def predicted_state(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
         """(y, y') of every vehicle theta ahead, from the commands already in the pipe.

@@ -64,6 +64,10 @@ class SafetySettings:
     silent_hold_m: float = 0.1
     """How far a stopped silent vehicle may wander from its stop point in wind, m (PX4 Hold in
     the paper's moderate turbulence: 3 cm measured); added while it brakes."""
+    command_hold_s: float = 0.0
+    """How long a heard vehicle's broadcast command is known to stay in force after its state's
+    stamp, s: only an older state's acceleration may have moved from it (0: at any moment, the
+    worst case). One control period where ticks are exact (``fleet sim``, lockstep)."""
     radius_m: float = 6.0
     """Vehicles farther than this (predicted centre distance) are not considered, m."""
     polygon_sides: int = 16
