@@ -25,10 +25,10 @@ def _filter(cfg) -> SafetyFilter:
 
 
 def _crowded(cfg, rng) -> FleetState:
-    """Every vehicle packed into a few metres, moving: the filter has work to do."""
+    """Every vehicle packed into two metres, moving: the filter has work to do."""
     n = len(cfg.vehicles)
     s = FleetState.zeros(n)
-    s.position[:] = rng.uniform(-1.5, 1.5, (n, 3)) + np.array([0.0, 0.0, 5.0])
+    s.position[:] = rng.uniform(-1.0, 1.0, (n, 3)) + np.array([0.0, 0.0, 5.0])
     s.velocity[:] = rng.normal(0, 1.0, (n, 3))
     s.yaw[:] = rng.uniform(-np.pi, np.pi, n)
     s.acceleration[:] = rng.normal(0, 1.0, (n, 4))

@@ -135,16 +135,33 @@ def _balls(silent, ages, velocity, command, reach_args):
 
 
 @njit(**JIT)
+def _age_terms(i, j, silent, ages, fresh, lag_err, change_bound, delta):
+    """What the states' ages add to pair (i, j): -> (radius from j's age, from i's, from the
+    estimates' residual lag, velocity bound). A fresh or own state's command is known."""
+    stale = 0.0 if silent[j] else ages[j]
+    known = j == i or fresh[j]
+    err_j = 0.0 if silent[j] else (0.0 if known else change_bound) + delta
+    err_v = err_j * stale + delta * ages[i]
+    lag_p = 0.0
+    theirs = fresh[j] and not silent[j]
+    if fresh[i] or theirs:  # the actuation estimates' residual lag
+        mine_v = lag_err[i, 0] if fresh[i] else 0.0
+        mine_p = (lag_err[i, 1] + lag_err[i, 0] * ages[i]) if fresh[i] else 0.0
+        other_v = lag_err[j, 0] if theirs else 0.0
+        other_p = (lag_err[j, 1] if theirs else 0.0) + other_v * stale
+        lag_p = mine_p + other_p
+        err_v = err_v + (mine_v + other_v)
+    return 0.5 * err_j * stale**2, 0.5 * delta * ages[i] ** 2, lag_p, err_v
+
+
+@njit(**JIT)
 def pair_kernel(
     own, fleet_y, fleet_y_dot, position, velocity, command, ages, landed, coop, fresh, lag_err, p
 ):
     """-> (normal (k, N, 3), bound, considered, h (k, N), silent (N,)); ``p`` the parameters
-    (keep-out, command change, disturbance, silent_after, radius, k1, k2, share, then the
-    six of :func:`silent_reach_one` from vmax). ``fresh`` (N,): states whose broadcast command
-    was in force over their whole age (no command change to allow for), ``lag_err`` (N, 2) the
-    y' and y errors of their actuation estimate."""
-    keep_out, change_bound, delta, silent_after = p[0], p[1], p[2], p[3]
-    radius_m, k1, k2, share = p[4], p[5], p[6], p[7]
+    (keep-out, command change, disturbance, silent_after, radius, k1, k2, share, then the six
+    of :func:`silent_reach_one` from vmax); ``fresh``, ``lag_err``: :class:`barrier.Fleet`."""
+    keep_out, change_bound, delta, silent_after, radius_m, k1, k2, share = p[:8]
     k, n = len(own), len(ages)
     cmd = command if np.isfinite(command).all() else _finite_command(command)
     aged = (ages != 0.0).any()
@@ -166,19 +183,8 @@ def pair_kernel(
             v0, v1, v2 = mv[0] - vj[0], mv[1] - vj[1], mv[2] - vj[2]
             radius, err_v = keep_out, 0.0
             if aged:
-                stale = 0.0 if silent[j] else ages[j]
-                known = j == i or fresh[j]
-                err_j = 0.0 if silent[j] else (0.0 if known else change_bound) + delta
-                radius = radius + 0.5 * err_j * stale**2 + 0.5 * delta * ages[i] ** 2
-                err_v = err_j * stale + delta * ages[i]
-                theirs = fresh[j] and not silent[j]
-                if fresh[i] or theirs:  # the actuation estimates' residual lag
-                    mine_v = lag_err[i, 0] if fresh[i] else 0.0
-                    mine_p = (lag_err[i, 1] + lag_err[i, 0] * ages[i]) if fresh[i] else 0.0
-                    other_v = lag_err[j, 0] if theirs else 0.0
-                    other_p = (lag_err[j, 1] if theirs else 0.0) + other_v * stale
-                    radius = radius + (mine_p + other_p)
-                    err_v = err_v + (mine_v + other_v)
+                q = _age_terms(i, j, silent, ages, fresh, lag_err, change_bound, delta)
+                radius, err_v = radius + q[0] + q[1] + q[2], q[3]  # q[2] = 0 unless fresh
             growth, growth_rate = balls[1, j], balls[2, j]
             if any_silent:
                 radius = radius + balls[0, j]
