@@ -222,8 +222,8 @@ def test_with_the_filter_the_paper_mission_keeps_its_results(paper_runs, filtere
     assert m["collisions"] == 0 and m["min_separation_m"] >= 0.25  # safety 0.2 + margin 0.05
     # Issue 12's goals. It cost IAE 7.1 -> 14.2 and 26 % of commands while the filter allowed
     # for every neighbour's command having changed since its one-tick-old state; a fresh state
-    # now carries the command in force since (docs/safety.md), and k = (4, 12) lets the
-    # tetrahedron's followers onto their points 0.37 m apart (measured: IAE 7.90, 1.2 %).
+    # now carries the command in force since (docs/safety.md), and k = (5, 12) lets the
+    # tetrahedron's followers onto their points 0.37 m apart (measured: IAE 7.48, 0.7 %).
     assert m["hull_inside_fraction"] == 1.0 and m["containment_error_rms_m"] < 0.01
     assert m["iae"] <= 1.15 * off["iae"]
     assert 0.0 < m["safety_intervention_fraction"] <= 0.05 and m["safety_fallback_samples"] == 0
