@@ -87,6 +87,19 @@ def test_defaults_and_a_full_table_parse():
     assert s.filter is FilterKind.OFF and not s.enabled and s.k1 == 2.0 and s.polygon_sides == 24
 
 
+def test_a_broadcast_is_known_to_hold_one_period_only_where_ticks_are_exact():
+    config = _config({})
+    tick = 1.0 / config.controller.rate_hz
+    assert parse_safety_section(config).command_hold_s == 0.0  # realtime: a tick may run late
+    assert parse_safety_section(config, exact_ticks=True).command_hold_s == tick
+    half = _config({"command_hold_s": 0.5 * tick})
+    assert parse_safety_section(half).command_hold_s == 0.5 * tick
+    assert parse_safety_section(half, exact_ticks=True).command_hold_s == 0.5 * tick
+    with pytest.raises(ConfigError) as err:  # the next tick sends a new command
+        parse_safety_section(_config({"command_hold_s": 2 * tick}), exact_ticks=True)
+    assert "safety.command_hold_s: must be <=" in str(err.value) and "\n" not in str(err.value)
+
+
 @pytest.mark.parametrize(
     ("table", "fragment"),
     [
