@@ -129,8 +129,8 @@ def _load_for_run(args):
 
 def _sim(args) -> int:
     from companion.config import ControllerKind
+    from sitl_bridge.fleet.figures import FigureWorkers
     from sitl_bridge.fleet.progress import ProgressBar
-    from sitl_bridge.fleet.rundir import score, write_run
     from sitl_bridge.fleet.sim import RunOptions, simulate
 
     config, sim = _load_for_run(args)
@@ -139,9 +139,16 @@ def _sim(args) -> int:
         collision_avoidance=False if args.no_avoidance else None,
         duration_s=args.duration,
     )
-    bar = ProgressBar("fleet sim")
-    run = simulate(config, sim, opts, progress=bar)
-    bar.close()
+    with FigureWorkers() as figures:  # they import matplotlib while the loop flies
+        bar = ProgressBar("fleet sim")
+        run = simulate(config, sim, opts, progress=bar)
+        bar.close()
+        return _write_sim(args, config, sim, run, figures)
+
+
+def _write_sim(args, config, sim, run, figures) -> int:
+    from sitl_bridge.fleet.rundir import score, write_run
+
     metrics = score(run.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
     details = {
         "sim_time_s": run.sim_time_s,
@@ -156,7 +163,9 @@ def _sim(args) -> int:
         "wind_model": sim.wind.model.value,
         "wind_seed": sim.wind.seed,
     }
-    written = write_run(args.out, config, run.record, metrics, title="fleet sim", details=details)
+    written = write_run(
+        args.out, config, run.record, metrics, title="fleet sim", details=details, figures=figures
+    )
     _summary(written, args.out)
     return 0 if written["collisions"] == 0 else 1
 

@@ -1,7 +1,8 @@
 """Writes a run directory: ``states.csv``, ``metrics.json``, ``report.md`` and the plots.
 
 The same writer serves ``fleet sim`` and ``fleet sitl`` so their directories can be compared
-file by file.
+file by file. The figures are drawn by worker processes (:mod:`sitl_bridge.fleet.figures`) while
+``states.csv`` and ``metrics.json`` are written: a plot never delays what is recorded.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import FleetConfig
-from sitl_bridge.fleet import plots
+from sitl_bridge.fleet.figures import FigureWorkers, run_figures
 from sitl_bridge.fleet.metrics import compute_metrics
 from sitl_bridge.fleet.record import FlightRecord
 
@@ -35,31 +36,31 @@ def write_run(
     *,
     title: str,
     details: dict,
+    figures: FigureWorkers | None = None,
 ) -> dict:
-    """Write everything; returns the JSON-able metrics as written."""
+    """Write everything; returns the JSON-able metrics as written.
+
+    ``figures``: workers already started (``fleet sim`` starts them before its loop); without
+    them the call starts its own.
+    """
+    if figures is None:
+        with FigureWorkers() as workers:
+            return write_run(
+                out, config, record, metrics, title=title, details=details, figures=workers
+            )
     out.mkdir(parents=True, exist_ok=True)
-    record.write_csv(out / "states.csv")
     series = metrics.pop("min_separation_series", None)
     metrics = {**metrics, **details}
+    jobs = run_figures(
+        record, config.fleet.safety_distance_m, metrics.get("safety_filter") == "cbf", series
+    )
+    drawing = figures.submit(out, record, jobs)
+    record.write_csv(out / "states.csv")
     (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
-    figures = [
-        plots.trajectories_3d(record, out / "trajectories_3d.png"),
-        plots.trajectories_views(record, out / "trajectories_views.png"),
-        plots.convergence(record, out / "convergence.png", safety_m=config.fleet.safety_distance_m),
-        plots.error_norms(record, out / "errors.png"),
-        plots.control_norms(record, out / "control.png"),
-        plots.adaptive_gains(record, out / "gains.png"),
-        plots.wind_profile(record, out / "wind.png"),
-    ]
-    if metrics.get("safety_filter") == "cbf":
-        figures.append(plots.safety_interventions(record, out / "safety.png"))
-    if series is not None:
-        figures.append(
-            plots.separation_plot(
-                record.t, series, config.fleet.safety_distance_m, out / "separation.png"
-            )
-        )
-    (out / "report.md").write_text(_report(config, metrics, figures, title))
+    for future in drawing:
+        future.result()
+    paths = [out / name for name, _, _ in jobs]
+    (out / "report.md").write_text(_report(config, metrics, paths, title))
     return metrics
 
 

@@ -4,40 +4,38 @@
 ``processes`` (start, watch, tear down), ``watch`` (progress and stalls), ``netns`` (``--netns``:
 companions in namespaces over an impaired mesh), ``px4`` (``--autopilot px4``), ``score`` (the
 ground truth scored like ``fleet sim``), ``cli`` (the command line). Callers import these names
-from here.
+from here; each is imported on first use (PEP 562), so that ``fleet``'s argument parser, which
+imports ``sitl.cli``, does not pay for the process, namespace and mesh modules every command.
 """
 
-from sitl_bridge.fleet.sitl.processes import run_processes, teardown
-from sitl_bridge.fleet.sitl.run import (
-    EXIT_OK,
-    EXIT_PROCESS,
-    EXIT_SAFETY,
-    Child,
-    SitlError,
-    SitlOptions,
-    SitlRun,
-)
-from sitl_bridge.fleet.sitl.start import (
-    effective_config,
-    fleet_ports,
-    mission_offset_s,
-    ports_in_use,
-    start_run,
-)
+from __future__ import annotations
 
-__all__ = [
-    "EXIT_OK",
-    "EXIT_PROCESS",
-    "EXIT_SAFETY",
-    "Child",
-    "SitlError",
-    "SitlOptions",
-    "SitlRun",
-    "effective_config",
-    "fleet_ports",
-    "mission_offset_s",
-    "ports_in_use",
-    "run_processes",
-    "start_run",
-    "teardown",
-]
+import importlib
+
+_HOME = {
+    "run_processes": "processes",
+    "teardown": "processes",
+    "EXIT_OK": "run",
+    "EXIT_PROCESS": "run",
+    "EXIT_SAFETY": "run",
+    "Child": "run",
+    "SitlError": "run",
+    "SitlOptions": "run",
+    "SitlRun": "run",
+    "effective_config": "start",
+    "fleet_ports": "start",
+    "mission_offset_s": "start",
+    "ports_in_use": "start",
+    "start_run": "start",
+}
+"""Each public name and the module of this package that defines it."""
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str):
+    if name not in _HOME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_HOME[name]}"), name)
+    globals()[name] = value
+    return value
