@@ -78,43 +78,18 @@ def hull_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
 
     Solved as min ||V^T w - p|| over w >= 0, sum w = 1 by NNLS with the equality as a heavily
     weighted extra row (exact to ~1e-6 m here), so coplanar leaders (a square) work too.
+    Imported here: ``scipy.optimize`` costs half a second, which only scoring should pay.
     """
+    from scipy.optimize import nnls
+
     weight = 1e3
     a = np.vstack([vertices.T, weight * np.ones(len(vertices))])
     out = np.empty(len(points))
     for i, p in enumerate(points):
         b = np.concatenate([p, [weight]])
-        w = nnls(a, b)
+        w, _ = nnls(a, b)
         out[i] = float(np.linalg.norm(vertices.T @ w - p))
     return out
-
-
-def nnls(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """argmin ||a x - b|| over x >= 0 (Lawson and Hanson's active-set method).
-
-    Here rather than ``scipy.optimize.nnls`` because importing ``scipy.optimize`` costs about
-    half a second of every ``fleet sim``, and the hull test solves only 4 x 5 problems.
-    """
-    n = a.shape[1]
-    tol = 10.0 * np.finfo(float).eps * np.abs(a).sum(axis=0).max() * max(a.shape)
-    x, passive = np.zeros(n), np.zeros(n, dtype=bool)
-    for _ in range(3 * n):
-        grad = a.T @ (b - a @ x)
-        if passive.all() or (grad[~passive] <= tol).all():
-            break
-        passive[np.argmax(np.where(passive, -np.inf, grad))] = True
-        while True:
-            s = np.zeros(n)
-            s[passive] = np.linalg.lstsq(a[:, passive], b, rcond=None)[0]
-            if (s[passive] > 0.0).all():
-                x = s
-                break
-            shrink = passive & (s <= 0.0)
-            step = np.min(x[shrink] / (x[shrink] - s[shrink]))
-            x = x + step * (s - x)
-            passive &= x > tol
-            x[~passive] = 0.0
-    return x
 
 
 def converge_time(record: FlightRecord, tolerance_m: float = CONVERGE_TOLERANCE_M):

@@ -11,9 +11,8 @@ import sys
 
 import numpy as np
 import pytest
-from scipy.optimize import nnls as scipy_nnls
 
-from sitl_bridge.fleet.metrics import hull_distance, nnls
+from sitl_bridge.fleet.metrics import hull_distance
 from tests.conftest import REPO
 
 
@@ -31,7 +30,7 @@ def test_the_fleet_parser_imports_no_plotting_no_sitl_processes_no_scipy_optimiz
         assert heavy not in mods, heavy
 
 
-def test_scoring_and_writing_a_run_import_neither_matplotlib_nor_scipy_optimize():
+def test_the_sim_and_run_writer_modules_import_neither_matplotlib_nor_scipy_optimize():
     mods = _imported_after("import sitl_bridge.fleet.rundir, sitl_bridge.fleet.sim")
     assert "matplotlib" not in mods
     assert "scipy.optimize" not in mods
@@ -45,18 +44,6 @@ def test_the_sitl_package_still_hands_out_its_names():
     assert sitl.SitlRun is SitlRun and sitl.ports_in_use is ports_in_use
     with pytest.raises(AttributeError, match="no_such_name"):
         _ = sitl.no_such_name
-
-
-def test_nnls_finds_scipys_minimiser():
-    rng = np.random.default_rng(11)
-    for _ in range(500):
-        m = int(rng.integers(1, 7))
-        a = rng.normal(0.0, 2.0, (int(rng.integers(2, 6)), m))
-        b = rng.normal(0.0, 2.0, a.shape[0])
-        x = nnls(a, b)
-        ref = scipy_nnls(a, b)[0]
-        assert (x >= 0).all()
-        assert np.linalg.norm(a @ x - b) == pytest.approx(np.linalg.norm(a @ ref - b), abs=1e-9)
 
 
 def test_hull_distance_of_points_inside_on_and_outside_a_square():
