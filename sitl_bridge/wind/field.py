@@ -22,6 +22,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from sitl_bridge.wind.lookup import interpolate
 from sitl_bridge.wind.mil_spec import TurbulenceParameters
 from sitl_bridge.wind.von_karman import discretize, filters_for, generate
 
@@ -146,6 +147,7 @@ class VonKarmanWind:
         self._table = self._build_table(fields)
         self._last = float(self.grid_points - 1)
         self._base = np.arange(fields, dtype=np.intp) * self.grid_points
+        self._shared_base = np.zeros(self.n_vehicles, dtype=np.intp)
         self._inv_step = 1.0 / step
         self._toward_scaled = toward * self._inv_step
         self._distance = np.zeros(self.n_vehicles)
@@ -202,20 +204,14 @@ class VonKarmanWind:
         return self._lookup(x, self.ramp(t))
 
     def _lookup(self, x: FloatArray, scale: float) -> FloatArray:
-        if not (x.min() >= 0.0 and x.max() <= self._last):  # rare path; NaN lands here too
-            if np.isnan(x).any():
-                raise ValueError("positions and velocities must be finite")
-            self.out_of_range_samples += int(np.count_nonzero((x < 0.0) | (x > self._last)))
-            x = np.clip(x, 0.0, self._last)
-        i = x.astype(np.intp)
-        np.minimum(i, self.grid_points - 2, out=i)
-        frac = (x - i)[:, None]
-        if not self.shared:
-            i += self._base
-        lo = self._table[i]
-        out = lo + (self._table[i + 1] - lo) * frac
-        if scale != 1.0:
-            out *= scale
+        out = np.empty((self.n_vehicles, 3))
+        rows = self._base if not self.shared else self._shared_base
+        clipped = interpolate(
+            self._table, x, rows, self._last, self.grid_points - 2, float(scale), out
+        )
+        if clipped < 0:
+            raise ValueError("positions and velocities must be finite")
+        self.out_of_range_samples += clipped
         return out
 
     def gust_components(
