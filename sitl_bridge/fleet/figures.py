@@ -5,15 +5,17 @@ and tick layout, hardly the data), about 3 s for the nine PNGs of ``fleet sim``.
 workers (:class:`FigureWorkers`) import it while the loop flies, then draw half the figures each
 while ``states.csv`` and ``metrics.json`` are written, so nothing recorded waits on a plot and
 the figures take about half their CPU time of wall time on two cores. Workers ignore SIGINT: the
-command that started them shuts them down.
+command that started them ends them (it closes their stdin).
 """
 
 from __future__ import annotations
 
-import multiprocessing
+import contextlib
 import os
+import pickle
 import signal
-from concurrent.futures import ProcessPoolExecutor
+import subprocess
+import sys
 from pathlib import Path
 
 from sitl_bridge.fleet.record import FlightRecord
@@ -67,44 +69,68 @@ def draw(out: Path, record: FlightRecord, jobs: list[Job]) -> list[Path]:
     return paths
 
 
-def _warm() -> None:
-    """A worker's start: matplotlib and the plots imported before any job arrives."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from sitl_bridge.fleet import plots  # noqa: F401
-
-
 class FigureWorkers:
-    """Worker processes for :func:`draw`; ``workers=0`` draws in the calling process."""
+    """Worker processes for :func:`draw`; ``workers=0`` draws in the calling process.
+
+    Each worker is ``python -m sitl_bridge.fleet.figures``: it imports the plots at once, then
+    reads one pickled (directory, record, jobs) on stdin and answers with the pickled outcome on
+    stdout. Its own interpreter, not ``multiprocessing``'s spawn, so the caller's ``__main__``
+    is never re-run (a script without a main guard would start workers recursively).
+    """
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = min(2, os.cpu_count() or 1) if workers is None else workers
-        self._pool: ProcessPoolExecutor | None = None
+        self._procs: list[subprocess.Popen] = []
+        self._answered: set[subprocess.Popen] = set()
+        """Workers whose answer was read."""
 
     def __enter__(self) -> FigureWorkers:
-        if self.workers > 0:
-            context = multiprocessing.get_context("spawn")
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_warm)
-            for _ in range(self.workers):  # start them now: each import runs beside the loop
-                self._pool.submit(os.getpid)
+        root = str(Path(__file__).resolve().parents[2])
+        path = os.environ.get("PYTHONPATH")
+        env = {**os.environ, "PYTHONPATH": root if not path else f"{root}{os.pathsep}{path}"}
+        for _ in range(self.workers):  # started now: each import runs beside the loop
+            self._procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", __name__],
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    env=env,
+                )
+            )
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        for proc in self._procs:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()  # a worker that answered has exited or is exiting
+            if proc not in self._answered:
+                proc.kill()  # idle (no figures: an error came first) or never read: nothing to keep
+            try:
+                proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
+        self._procs, self._answered = [], set()
 
     def submit(self, out: Path, record: FlightRecord, jobs: list[Job]) -> list:
         """Start drawing ``jobs``, one batch per worker; each ``.result()`` is a list of paths
         (in process, drawn only when asked, i.e. after the caller has written its data)."""
-        if self._pool is None:
+        if not self._procs:
             return [_Later(out, record, jobs)]
-        batches: list[list[Job]] = [[] for _ in range(self.workers)]
-        loads = [0] * self.workers
+        batches: list[list[Job]] = [[] for _ in self._procs]
+        loads = [0] * len(self._procs)
         for job in sorted(jobs, key=lambda j: -COST.get(j[1], 3)):
             k = loads.index(min(loads))
             batches[k].append(job)
             loads[k] += COST.get(job[1], 3)
-        return [self._pool.submit(draw, out, record, b) for b in batches if b]
+        pending = []
+        for proc, batch in zip(self._procs, batches, strict=True):
+            if batch:
+                pickle.dump((out, record, batch), proc.stdin, pickle.HIGHEST_PROTOCOL)
+                proc.stdin.flush()
+                pending.append(_Pending(proc, self._answered))
+        return pending
 
 
 class _Later:
@@ -115,3 +141,41 @@ class _Later:
 
     def result(self) -> list[Path]:
         return draw(*self._args)
+
+
+class _Pending:
+    """A worker's answer, read at ``result()``."""
+
+    def __init__(self, proc: subprocess.Popen, answered: set) -> None:
+        self._proc, self._answered = proc, answered
+
+    def result(self) -> list[Path]:
+        try:
+            ok, value = pickle.load(self._proc.stdout)
+        except (EOFError, pickle.UnpicklingError):
+            raise RuntimeError(f"figure worker exited ({self._proc.wait()})") from None
+        self._answered.add(self._proc)
+        if not ok:
+            raise RuntimeError(f"figures: {value}")
+        return value
+
+
+def _serve() -> None:
+    """A worker: plots imported first, then one batch from stdin, its outcome to stdout."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from sitl_bridge.fleet import plots  # noqa: F401
+
+    try:
+        out, record, jobs = pickle.load(sys.stdin.buffer)
+    except EOFError:
+        return  # the command ended without figures (an error or Ctrl-C before them)
+    try:
+        answer = (True, draw(out, record, jobs))
+    except Exception as exc:  # one line back to the command, which raises it
+        answer = (False, f"{type(exc).__name__}: {exc}")
+    pickle.dump(answer, sys.stdout.buffer)
+    sys.stdout.buffer.flush()
+
+
+if __name__ == "__main__":
+    _serve()

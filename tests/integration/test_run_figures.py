@@ -59,3 +59,19 @@ def test_draw_in_process_returns_each_path(tmp_path, short_run):
     _, _, run = short_run
     paths = draw(tmp_path, run.record, [("control.png", "control_norms", {})])
     assert paths == [tmp_path / "control.png"] and paths[0].stat().st_size > 10_000
+
+
+def test_a_worker_that_fails_says_why_and_every_worker_is_gone_after(tmp_path, short_run):
+    _, _, run = short_run
+    with FigureWorkers(1) as figures:
+        procs = list(figures._procs)
+        (pending,) = figures.submit(tmp_path, run.record, [("x.png", "no_such_plot", {})])
+        with pytest.raises(RuntimeError, match=r"AttributeError.*no_such_plot"):
+            pending.result()
+    assert all(p.poll() is not None for p in procs)
+
+
+def test_idle_workers_end_with_the_command_even_mid_import(tmp_path):
+    with FigureWorkers(2) as figures:
+        procs = list(figures._procs)
+    assert len(procs) == 2 and all(p.poll() is not None for p in procs)
