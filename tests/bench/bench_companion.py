@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from sitl_bridge.fleet.sitl import ports_in_use
+from tests.bench.goals import report
 from tests.bench.machine import describe
 from tests.bench.sitl_fleet import column, fleet_file, fly, load
 from tests.conftest import PAPER
@@ -138,5 +139,8 @@ def test_companion_deadlines_latency_memory(tmp_path):
         f"{100 * cpu:.0f} % in all"
     )
 
+    per = np.array([flight.cpu_fraction(v, 0.0, SECONDS) for v in run.config.ids])
+    report("companion_cpu", f"{100 * np.nanmean(per):.1f} %", note=f"{rate:g} Hz, {load()}")
+    report("companion_tick", f"{1e3 * np.nanmean(per) / rate:.2f} ms", note="CPU / rate, not p50")
     busy = ports_in_use(run.config)
     assert not busy, f"ports still bound after teardown: {busy}"

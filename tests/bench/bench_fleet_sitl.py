@@ -31,8 +31,10 @@ import pytest
 
 from sitl_bridge.fleet.generator import generate
 from sitl_bridge.fleet.sitl import ports_in_use
+from tests.bench.goals import report
 from tests.bench.machine import describe
 from tests.bench.sitl_fleet import fleet_file, fly, load, mission_rtf
+from tests.conftest import PAPER
 
 SECONDS = float(os.environ.get("BENCH_FLEET_SITL_SECONDS", "10"))
 TIMEOUT = float(os.environ.get("BENCH_FLEET_SITL_TIMEOUT", "1200"))
@@ -78,6 +80,8 @@ def test_fleet_sitl_lockstep_real_time_factor(tmp_path, n):
             f"  mission real-time factor {np.median(rtfs):.3f}x "
             f"({rtfs.min():.3f}-{rtfs.max():.3f} over {rtfs.size} companions' logs)"
         )
+        if n == 16:
+            report("sitl_16", f"{np.median(rtfs):.2f}x", note=f"{SECONDS:g} s mission, {load()}")
     else:
         print("  mission real-time factor: not measured (no flight-log rows in the mission)")
     if stats:
@@ -105,4 +109,33 @@ def test_fleet_sitl_lockstep_real_time_factor(tmp_path, n):
             f"{np.nansum(hwm):.0f} MB peak for the {n} companions"
         )
     busy = ports_in_use(run.config)
+    assert not busy, f"ports still bound after teardown: {busy}"
+
+
+PAPER_SECONDS = float(os.environ.get("BENCH_FLEET_SITL_PAPER_SECONDS", "20"))
+
+
+@pytest.mark.timeout(TIMEOUT + 600)
+def test_fleet_sitl_lockstep_paper_fleet_real_time_factor(tmp_path):
+    """The paper fleet (8 vehicles, 100 Hz, filter on), its mission cut to PAPER_SECONDS."""
+    sitl = {"lockstep_timeout_s": 5.0, "lockstep_start_timeout_s": 600.0}
+    config = fleet_file(PAPER.read_text(), tmp_path / "paper.toml", 25500, PAPER_SECONDS, sitl)
+    print(f"\nmachine: {describe()}; before: {load()}")
+    flight = fly(config, tmp_path / "run", lockstep=True, wall_timeout_s=TIMEOUT)
+    rtfs = []
+    for vid in flight.run.config.ids:
+        header, rows = flight.flight_log(vid)
+        if rows:
+            rtfs.append(mission_rtf(header, rows, PAPER_SECONDS))
+    rtfs = np.array([r for r in rtfs if np.isfinite(r)])
+    print(f"after: {load()}; failures: {flight.run.failures or 'none'}")
+    if rtfs.size:
+        report(
+            "sitl_paper",
+            f"{np.median(rtfs):.2f}x",
+            note=f"{PAPER_SECONDS:g} s of the mission, {rtfs.min():.2f}-{rtfs.max():.2f}, {load()}",
+        )
+    else:
+        print("paper fleet: mission real-time factor not measured (no flight-log rows)")
+    busy = ports_in_use(flight.run.config)
     assert not busy, f"ports still bound after teardown: {busy}"

@@ -6,6 +6,7 @@ Goal (issue 6): <= 200 us per vehicle per step with 8 nearby vehicles.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -16,6 +17,7 @@ from companion.control.safety import SafetyFilter
 from companion.safety_settings import parse_safety_section
 from sitl_bridge.fleet.sweep.study import run_sweep
 from sitl_bridge.vehicle.plant import warm_up
+from tests.bench.goals import report
 from tests.bench.machine import describe
 from tests.conftest import PAPER
 
@@ -96,3 +98,11 @@ def test_sweep_throughput_with_one_and_two_workers(tmp_path):
             f"({s['wall_time_s']:.1f} s including cluster start-up)"
             + ("; baseline 107 (issue 11), goal >= 400 with 2 workers" if workers == 2 else "")
         )
+        if workers == 2:
+            loops = [r["wall_time_s"] for r in result["runs"] if "wall_time_s" in r]
+            note = f"{s['wall_time_s']:.1f} s incl. start-up; the runs' loops {sum(loops):.1f} s"
+            report("sweep", f"{s['runs_per_minute']:.0f}", note=f"{note}, load {_load()}")
+
+
+def _load() -> str:
+    return f"{os.getloadavg()[0]:.1f}"

@@ -29,6 +29,7 @@ from sitl_bridge.fleet import sim as sim_module
 from sitl_bridge.fleet.sim import RunOptions, simulate, with_safety_filter
 from sitl_bridge.vehicle.plant import warm_up
 from tests.bench.bench_safety import _neighbourhood
+from tests.bench.goals import report
 from tests.bench.machine import describe
 from tests.conftest import PAPER
 from tests.reference.filter_numpy import SafetyFilter as NumpyFilter
@@ -73,6 +74,10 @@ def test_safety_filter_one_vehicle_seven_neighbours():
             f"{old:.1f} us ({old / new:.1f}x)",
             "<= 40 us",
         )
+        if not blocked:
+            report(
+                "filter_step", f"{new:.1f} us", f"{old:.1f} us numpy, same run ({old / new:.1f}x)"
+            )
 
 
 def _controller_us(cls, agents) -> float:
@@ -134,6 +139,11 @@ def test_fleet_sim_loop_real_time_factor():
             f"{old:.1f}x ({new / old:.1f}x)",
             goal,
         )
+        report(
+            "sim_loop_cbf" if kind == "cbf" else "sim_loop_off",
+            f"{new:.1f}x (CPU)",
+            f"{old:.1f}x numpy law + filter, same run ({new / old:.1f}x)",
+        )
 
 
 def test_fleet_sim_whole_command(tmp_path):
@@ -159,3 +169,6 @@ def test_fleet_sim_whole_command(tmp_path):
             "17.6 s (issue 11)",
             f"<= 5 s ({used:.1f} s CPU, load {os.getloadavg()[0]:.1f})",
         )
+        if not extra:
+            note = f"{used:.1f} s CPU incl. figure workers, load {os.getloadavg()[0]:.1f}"
+            report("sim_command", f"{wall:.1f} s wall", note=note)
