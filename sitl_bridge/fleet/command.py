@@ -18,15 +18,15 @@ import secrets
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
 
-import aiomqtt
-
-from companion.bus.bus import tls_parameters
-from companion.bus.messages import MAX_LIFETIME_S, Topics
-from companion.bus.settings import MqttSettings, parse_mqtt_section
-from companion.bus.signing import build_command
 from companion.config import ConfigError, FleetConfig, load_fleet_config
+
+if TYPE_CHECKING:  # the MQTT client and the bus are imported where used: `fleet`'s parser
+    import aiomqtt  # builds this command's arguments for every command (issue 11)
+
+    from companion.bus.settings import MqttSettings
 
 EXIT_OK, EXIT_REFUSED, EXIT_BROKER = 0, 1, 3
 ACTIONS = ("land", "hold", "start")
@@ -47,6 +47,10 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    import aiomqtt
+
+    from companion.bus.messages import MAX_LIFETIME_S
+
     config = load_fleet_config(args.config)
     settings = operator_settings(config, args)
     lifetime = settings.command_lifetime_s if args.lifetime is None else args.lifetime
@@ -91,6 +95,8 @@ def operator_settings(config: FleetConfig, args) -> MqttSettings:
 
     ``args`` has ``config`` (the fleet file's path), ``mqtt``, ``username`` and
     ``password_file`` (``fleet command``'s and ``fleet view``'s options)."""
+    from companion.bus.settings import MqttSettings, parse_mqtt_section
+
     settings = parse_mqtt_section(config)
     if args.mqtt is not None:
         parts = urlsplit(args.mqtt)
@@ -133,6 +139,9 @@ async def send_command(
     id and the acks that came within ``wait_ack_s``, by vehicle. ``on_sent(id, topic, signed)``
     is called once it is published, before any ack is waited for. Raises ``aiomqtt.MqttError``
     when the broker cannot be reached."""
+    from companion.bus.messages import Topics
+    from companion.bus.signing import build_command
+
     fleet = config.fleet.name
     topics = Topics(fleet, vehicle or "+")
     topic = topics.command if vehicle else topics.fleet_command
@@ -168,6 +177,10 @@ async def send_command(
 
 
 def _client(settings: MqttSettings) -> aiomqtt.Client:
+    import aiomqtt
+
+    from companion.bus.bus import tls_parameters
+
     return aiomqtt.Client(
         settings.host,
         settings.port,

@@ -24,9 +24,9 @@ def _imported_after(code: str) -> set[str]:
     return set(json.loads(out.stdout.splitlines()[-1]))
 
 
-def test_the_fleet_parser_imports_no_plotting_no_sitl_processes_no_scipy_optimize():
+def test_the_fleet_parser_imports_no_plotting_no_sitl_processes_no_scipy_optimize_no_mqtt():
     mods = _imported_after("from sitl_bridge.fleet.cli import _parser\n_parser()")
-    for heavy in ("matplotlib", "scipy.optimize", "sitl_bridge.fleet.sitl.processes"):
+    for heavy in ("matplotlib", "scipy.optimize", "sitl_bridge.fleet.sitl.processes", "aiomqtt"):
         assert heavy not in mods, heavy
 
 
