@@ -147,8 +147,12 @@ def _sim(args) -> int:
 
 
 def _write_sim(args, config, sim, run, figures) -> int:
+    from sitl_bridge.fleet.figures import run_figures
     from sitl_bridge.fleet.rundir import score, write_run
 
+    # every figure but the separation plot needs only the record: drawn while the run is scored
+    safety_m, filtered = config.fleet.safety_distance_m, run.safety_filter.value == "cbf"
+    figures.start(args.out, run.record, run_figures(run.record, safety_m, filtered, None))
     metrics = score(run.record, config, sim.sim.settle_s, sim.sim.airborne_altitude_m)
     details = {
         "sim_time_s": run.sim_time_s,

@@ -16,6 +16,7 @@ import pickle
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 from sitl_bridge.fleet.record import FlightRecord
@@ -73,16 +74,20 @@ class FigureWorkers:
     """Worker processes for :func:`draw`; ``workers=0`` draws in the calling process.
 
     Each worker is ``python -m sitl_bridge.fleet.figures``: it imports the plots at once, then
-    reads one pickled (directory, record, jobs) on stdin and answers with the pickled outcome on
-    stdout. Its own interpreter, not ``multiprocessing``'s spawn, so the caller's ``__main__``
-    is never re-run (a script without a main guard would start workers recursively).
+    reads pickled (directory, record, jobs) batches on stdin and answers each with the pickled
+    outcome on stdout, until its stdin closes. Its own interpreter, not ``multiprocessing``'s
+    spawn, so the caller's ``__main__`` is never re-run (a script without a main guard would
+    start workers recursively).
     """
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = min(2, os.cpu_count() or 1) if workers is None else workers
         self._procs: list[subprocess.Popen] = []
-        self._answered: set[subprocess.Popen] = set()
-        """Workers whose answer was read."""
+        self._writers: dict[subprocess.Popen, threading.Thread] = {}
+        self._outstanding: dict[subprocess.Popen, int] = {}
+        """Batches sent to each worker whose answers were not read yet."""
+        self._early: dict[Path, tuple[set[str], list]] = {}
+        """Figures :meth:`start` sent before the run's scores existed: names and answers."""
 
     def __enter__(self) -> FigureWorkers:
         root = str(Path(__file__).resolve().parents[2])
@@ -101,17 +106,51 @@ class FigureWorkers:
 
     def __exit__(self, *exc) -> None:
         for proc in self._procs:
+            if self._outstanding.get(proc, 1):
+                proc.kill()  # idle (an error came before any figure) or unread: nothing to keep
+            if proc in self._writers:
+                self._writers[proc].join()
             with contextlib.suppress(OSError):
                 proc.stdin.close()  # a worker that answered has exited or is exiting
-            if proc not in self._answered:
-                proc.kill()  # idle (no figures: an error came first) or never read: nothing to keep
             try:
                 proc.wait(timeout=10.0)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
             proc.stdout.close()
-        self._procs, self._answered = [], set()
+        self._procs, self._writers, self._outstanding, self._early = [], {}, {}, {}
+
+    def _send(self, proc: subprocess.Popen, data: bytes) -> None:
+        """Write ``data`` to ``proc`` from a thread: a busy worker reads its next batch only when
+        it is done with the last, and the caller must not wait for that (after the previous
+        write to the same worker, so batches stay whole and in order)."""
+        before = self._writers.get(proc)
+
+        def write() -> None:
+            if before is not None:
+                before.join()
+            with contextlib.suppress(OSError, ValueError):  # a worker killed at exit
+                proc.stdin.write(data)
+                proc.stdin.flush()
+
+        self._writers[proc] = thread = threading.Thread(target=write, daemon=True)
+        thread.start()
+
+    def start(self, out: Path, record: FlightRecord, jobs: list[Job]) -> None:
+        """Send ``jobs`` now, before the caller scores the run; :meth:`submit_rest` collects
+        them (``fleet sim``: everything but the separation plot, which needs the scores)."""
+        out.mkdir(parents=True, exist_ok=True)
+        self._early[out] = ({name for name, _, _ in jobs}, self.submit(out, record, jobs))
+
+    def submit_rest(self, out: Path, record: FlightRecord, jobs: list[Job]) -> list:
+        """:meth:`submit` of the ``jobs`` that :meth:`start` did not send, plus its answers."""
+        names, early = self._early.pop(out, (set(), []))
+        rest = [job for job in jobs if job[0] not in names]
+        if not rest:
+            return early
+        if all(function == "separation_plot" for _, function, _ in rest):
+            record = None  # it draws from its own arguments: no second copy of the record
+        return early + self.submit(out, record, rest)
 
     def submit(self, out: Path, record: FlightRecord, jobs: list[Job]) -> list:
         """Start drawing ``jobs``, one batch per worker; each ``.result()`` is a list of paths
@@ -127,9 +166,9 @@ class FigureWorkers:
         pending = []
         for proc, batch in zip(self._procs, batches, strict=True):
             if batch:
-                pickle.dump((out, record, batch), proc.stdin, pickle.HIGHEST_PROTOCOL)
-                proc.stdin.flush()
-                pending.append(_Pending(proc, self._answered))
+                self._send(proc, pickle.dumps((out, record, batch), pickle.HIGHEST_PROTOCOL))
+                self._outstanding[proc] = self._outstanding.get(proc, 0) + 1
+                pending.append(_Pending(proc, self._outstanding))
         return pending
 
 
@@ -146,35 +185,36 @@ class _Later:
 class _Pending:
     """A worker's answer, read at ``result()``."""
 
-    def __init__(self, proc: subprocess.Popen, answered: set) -> None:
-        self._proc, self._answered = proc, answered
+    def __init__(self, proc: subprocess.Popen, outstanding: dict) -> None:
+        self._proc, self._outstanding = proc, outstanding
 
     def result(self) -> list[Path]:
         try:
             ok, value = pickle.load(self._proc.stdout)
         except (EOFError, pickle.UnpicklingError):
             raise RuntimeError(f"figure worker exited ({self._proc.wait()})") from None
-        self._answered.add(self._proc)
+        self._outstanding[self._proc] -= 1
         if not ok:
             raise RuntimeError(f"figures: {value}")
         return value
 
 
 def _serve() -> None:
-    """A worker: plots imported first, then one batch from stdin, its outcome to stdout."""
+    """A worker: plots imported first, then batches from stdin, each outcome to stdout."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from sitl_bridge.fleet import plots  # noqa: F401
 
-    try:
-        out, record, jobs = pickle.load(sys.stdin.buffer)
-    except EOFError:
-        return  # the command ended without figures (an error or Ctrl-C before them)
-    try:
-        answer = (True, draw(out, record, jobs))
-    except Exception as exc:  # one line back to the command, which raises it
-        answer = (False, f"{type(exc).__name__}: {exc}")
-    pickle.dump(answer, sys.stdout.buffer)
-    sys.stdout.buffer.flush()
+    while True:
+        try:
+            out, record, jobs = pickle.load(sys.stdin.buffer)
+        except EOFError:
+            return  # the command is done (or ended before any figure: an error, Ctrl-C)
+        try:
+            answer = (True, draw(out, record, jobs))
+        except Exception as exc:  # one line back to the command, which raises it
+            answer = (False, f"{type(exc).__name__}: {exc}")
+        pickle.dump(answer, sys.stdout.buffer)
+        sys.stdout.buffer.flush()
 
 
 if __name__ == "__main__":

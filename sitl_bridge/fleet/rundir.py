@@ -54,7 +54,7 @@ def write_run(
     jobs = run_figures(
         record, config.fleet.safety_distance_m, metrics.get("safety_filter") == "cbf", series
     )
-    drawing = figures.submit(out, record, jobs)
+    drawing = figures.submit_rest(out, record, jobs)
     record.write_csv(out / "states.csv")
     (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
     for future in drawing:

@@ -22,24 +22,30 @@ def short_run():
     return cfg, sim, run
 
 
-def _write(out, short_run, workers):
+def _write(out, short_run, workers, early=False):
     cfg, sim, run = short_run
-    metrics = score(run.record, cfg, sim.sim.settle_s, sim.sim.airborne_altitude_m)
-    details = {"safety_filter": run.safety_filter.value, "sim_time_s": run.sim_time_s}
     with FigureWorkers(workers) as figures:
+        if early:  # as fleet sim does: all but the separation plot before the scores exist
+            jobs = figures_module.run_figures(run.record, cfg.fleet.safety_distance_m, True, None)
+            figures.start(out, run.record, jobs)
+        metrics = score(run.record, cfg, sim.sim.settle_s, sim.sim.airborne_altitude_m)
+        details = {"safety_filter": run.safety_filter.value, "sim_time_s": run.sim_time_s}
         return write_run(out, cfg, run.record, metrics, title="t", details=details, figures=figures)
 
 
-def test_workers_draw_the_same_files_as_the_calling_process(tmp_path, short_run):
+def test_workers_draw_the_same_files_as_the_calling_process_also_when_started_early(
+    tmp_path, short_run
+):
     _write(tmp_path / "here", short_run, 0)
     _write(tmp_path / "workers", short_run, 2)
+    _write(tmp_path / "early", short_run, 2, early=True)
     here = sorted(p.name for p in (tmp_path / "here").iterdir())
     assert "safety.png" in here and "separation.png" in here and len(here) == 12
-    assert sorted(p.name for p in (tmp_path / "workers").iterdir()) == here
-    for name in here:
-        if name != "report.md":  # it names the machine and Python only
-            a, b = (tmp_path / d / name for d in ("here", "workers"))
-            assert a.read_bytes() == b.read_bytes(), name
+    for other in ("workers", "early"):
+        assert sorted(p.name for p in (tmp_path / other).iterdir()) == here
+        for name in here:
+            a, b = (tmp_path / d / name for d in ("here", other))
+            assert a.read_bytes() == b.read_bytes(), (other, name)
 
 
 def test_a_figure_that_fails_loses_nothing_recorded(tmp_path, short_run, monkeypatch):
