@@ -2,7 +2,7 @@
 
 A :class:`VonKarmanWind` pre-generates a *frozen* turbulence field on a uniform 1-D grid per
 channel (u along the mean wind, v lateral = up × along, w vertical) and samples it by linear
-interpolation, so a call costs a few small numpy operations whatever the fleet size.
+interpolation (one compiled call, `lookup.py`), so a call costs a few µs whatever the fleet size.
 
 ``shared=True`` (default): one field for the whole fleet, advected by the mean wind (Taylor's
 hypothesis). Vehicle i at time t reads coordinate ``s_i = p_i·ŵ − W (t − start_s)``: nearby
