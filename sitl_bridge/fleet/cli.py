@@ -93,6 +93,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fleet: interrupted", file=sys.stderr)
         return 130
+    except RuntimeError as exc:
+        from sitl_bridge.fleet.figures import FigureError
+
+        if not isinstance(exc, FigureError):
+            raise
+        print(f"fleet: error: {exc} (states.csv and metrics.json were written)", file=sys.stderr)
+        return 1
     except OSError as exc:
         print(f"fleet: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 1

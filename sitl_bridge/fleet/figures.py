@@ -21,6 +21,11 @@ from pathlib import Path
 
 from sitl_bridge.fleet.record import FlightRecord
 
+
+class FigureError(RuntimeError):
+    """A figure worker failed or died; ``fleet`` prints it on one line (data already written)."""
+
+
 Job = tuple[str, str, dict]
 """(file name, function of :mod:`sitl_bridge.fleet.plots`, its keyword arguments)."""
 
@@ -192,10 +197,10 @@ class _Pending:
         try:
             ok, value = pickle.load(self._proc.stdout)
         except (EOFError, pickle.UnpicklingError):
-            raise RuntimeError(f"figure worker exited ({self._proc.wait()})") from None
+            raise FigureError(f"figure worker exited ({self._proc.wait()})") from None
         self._outstanding[self._proc] -= 1
         if not ok:
-            raise RuntimeError(f"figures: {value}")
+            raise FigureError(f"figures: {value}")
         return value
 
 

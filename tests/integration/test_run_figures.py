@@ -8,7 +8,7 @@ import pytest
 from companion.config import load_fleet_config
 from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet import figures as figures_module
-from sitl_bridge.fleet.figures import FigureWorkers, draw
+from sitl_bridge.fleet.figures import FigureError, FigureWorkers, draw
 from sitl_bridge.fleet.rundir import score, write_run
 from sitl_bridge.fleet.sim import RunOptions, simulate
 from tests.conftest import PAPER
@@ -72,7 +72,7 @@ def test_a_worker_that_fails_says_why_and_every_worker_is_gone_after(tmp_path, s
     with FigureWorkers(1) as figures:
         procs = list(figures._procs)
         (pending,) = figures.submit(tmp_path, run.record, [("x.png", "no_such_plot", {})])
-        with pytest.raises(RuntimeError, match=r"AttributeError.*no_such_plot"):
+        with pytest.raises(FigureError, match=r"AttributeError.*no_such_plot"):
             pending.result()
     assert all(p.poll() is not None for p in procs)
 
