@@ -22,7 +22,6 @@ Definitions (all over the recorded samples, position errors only, world ENU):
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import nnls
 
 from sitl_bridge.fleet.record import FlightRecord
 
@@ -79,7 +78,10 @@ def hull_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
 
     Solved as min ||V^T w - p|| over w >= 0, sum w = 1 by NNLS with the equality as a heavily
     weighted extra row (exact to ~1e-6 m here), so coplanar leaders (a square) work too.
+    Imported here: ``scipy.optimize`` costs half a second, which only scoring should pay.
     """
+    from scipy.optimize import nnls
+
     weight = 1e3
     a = np.vstack([vertices.T, weight * np.ones(len(vertices))])
     out = np.empty(len(points))
