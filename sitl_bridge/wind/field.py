@@ -145,6 +145,12 @@ class VonKarmanWind:
         # Shared grid starts at s = -extent - advection; per-vehicle grids at distance 0.
         self._origin = -(self.extent_m + advection) if shared else 0.0
         self._table = self._build_table(fields)
+        self._prepare_lookup(fields, step, toward)
+        self.out_of_range_samples = 0
+        """Vehicle samples that fell outside the pre-generated grid and were clipped."""
+
+    def _prepare_lookup(self, fields: int, step: float, toward: FloatArray) -> None:
+        """What every sample's grid lookup reuses (computed once, not per step)."""
         self._last = float(self.grid_points - 1)
         self._base = np.arange(fields, dtype=np.intp) * self.grid_points
         self._shared_base = np.zeros(self.n_vehicles, dtype=np.intp)
@@ -152,8 +158,6 @@ class VonKarmanWind:
         self._toward_scaled = toward * self._inv_step
         self._distance = np.zeros(self.n_vehicles)
         self._t_last = self.start_s
-        self.out_of_range_samples = 0
-        """Vehicle samples that fell outside the pre-generated grid and were clipped."""
 
     def _build_table(self, fields: int) -> FloatArray:
         """(fields · grid_points, 3) ENU gust + mean: the mean is baked in (interp is linear)."""
