@@ -326,10 +326,15 @@ def test_a_flood_of_commands_has_no_effect_after_it_ends(flights):
     phases = f.phases("F1")
     after = [p for t, p in phases if t > later[0]["t"]]
     resume = "flying: resumed by operator"
-    assert after[:-2] in ([], [resume], ["holding: operator", resume]), after
-    assert after[-2:] == ["landing: mission complete", "done: landed and disarmed"], after
-    mode_at_end = [b["mode"] for b in later if b["t"] < DURATION_S - 0.5][-1]
-    assert mode_at_end == "flying", [b["mode"] for b in later]
+    # A lockstep mission can run faster than the wall clock: the flood's last second may end
+    # after the landing began, so the end of the mission may already be behind ``later[0]``.
+    end = ["landing: mission complete", "done: landed and disarmed"]
+    k = next((i for i, p in enumerate(after) if p in end), len(after))
+    assert after[:k] in ([], [resume], ["holding: operator", resume]), after
+    assert after[k:] == end[len(end) - len(after[k:]) :], after
+    everything = [p for _, p in phases]
+    assert everything[-2:] == end, everything
+    assert everything[-3].startswith("flying"), everything  # the mission ended flying
     toggles = [f"{t:.2f} {p.split(':')[0]}" for t, p in phases if p.endswith(" operator")]
     print(
         f"{FLOOD_N} commands in {n['flood_end'] - n['flood_start']:.2f} s wall (from t = "
