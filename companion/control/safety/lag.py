@@ -112,16 +112,7 @@ class ActuationModel:
         if self.previous is None:
             return None
         t_prev, acc = self.previous
-        return predicted(
-            np.ascontiguousarray(position, dtype=float),
-            np.ascontiguousarray(velocity, dtype=float),
-            np.ascontiguousarray(acc, dtype=float),
-            self.lag,
-            self.delay,
-            self._starts,
-            self._commands,
-            t_prev,
-        )
+        return self._predicted_at(position, velocity, acc, t_prev)
 
     def predicted_state(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
         """(y, y') of every vehicle theta ahead, from the commands already in the pipe.
@@ -130,6 +121,10 @@ class ActuationModel:
         a command sent at s acts at s + theta, i.e. for the last (t - s) of the horizon.
         """
         acc = self.estimate if self.estimate is not None else np.zeros_like(velocity)
+        return self._predicted_at(position, velocity, acc, self._t)
+
+    def _predicted_at(self, position, velocity, acc, t: float) -> tuple:
+        """The compiled prediction at time ``t`` from the commands in the pipe."""
         return predicted(
             np.ascontiguousarray(position, dtype=float),
             np.ascontiguousarray(velocity, dtype=float),
@@ -138,5 +133,5 @@ class ActuationModel:
             self.delay,
             self._starts,
             self._commands,
-            self._t,
+            t,
         )
