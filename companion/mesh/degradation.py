@@ -25,7 +25,10 @@ returned decision. The policy, in full:
   needed.
 - **HOLD → NOMINAL.** When every leader it depends on has been usable again for
   ``resume_after_s`` continuously, it resumes the control law (hysteresis against a flapping
-  link).
+  link). A hold only for leaders *never heard yet* (the mission's first ticks in real time,
+  before their first state of mission time has arrived) ends as soon as they are heard: a first
+  packet is not a flapping link, and a 0.5 s wait there cost every real-time take-off one or two
+  followers' first half second.
 """
 
 from __future__ import annotations
@@ -130,6 +133,8 @@ class DegradationPolicy:
         self._safe: tuple[float, float, float, float] | None = None
         self._reason = ""
         self._decoupled: tuple[int, ...] = ()
+        self._heard: set[int] = set()  # dependencies usable at least once since the reset
+        self._first_wait = False  # holding only for dependencies never heard yet
 
     def update(
         self,
@@ -145,18 +150,24 @@ class DegradationPolicy:
         when no safe desired state was ever recorded.
         """
         self._decoupled = tuple(d for d in self.follower_dependencies if not usable[d])
-        bad = tuple(self.ids[d] for d in self.leader_dependencies if not usable[d])
+        unusable = [d for d in self.leader_dependencies if not usable[d]]
+        bad = tuple(self.ids[d] for d in unusable)
         all_leaders = bool(self.leader_dependencies) and all(
             not usable[d] for d in self.leader_dependencies
         )
         if bad and self._safe is None and own is not None:
             self._safe = _xi(own)
+        late_only = not self._heard.intersection(unusable)  # none of them was ever heard
+        if not late_only:
+            self._first_wait = False  # a leader heard before is unusable now: lost, not late
+        self._heard.update(d for d in self.dependencies if usable[d])
         if self._action is DegradationAction.NOMINAL:
             if not bad:
                 if desired is not None:
                     self._safe = _xi(desired)
                 return self._decision(bad)
             self._enter(DegradationAction.HOLD, t, f"holding: lost {', '.join(bad)}")
+            self._first_wait = late_only
         if self._action is DegradationAction.LAND:
             return self._decision(bad)
         # HOLD
@@ -174,11 +185,13 @@ class DegradationPolicy:
             self._all_leaders_since = None
         if bad:
             self._usable_since = None
-            self._reason = f"holding: lost {', '.join(bad)}"
+            what = "waiting for the first state of" if self._first_wait else "lost"
+            self._reason = f"holding: {what} {', '.join(bad)}"
         else:
             if self._usable_since is None:
                 self._usable_since = t
-            if t - self._usable_since >= self.resume_after_s:
+            if self._first_wait or t - self._usable_since >= self.resume_after_s:
+                self._first_wait = False
                 self._action, self._since, self._reason = DegradationAction.NOMINAL, None, ""
                 self._usable_since = None
                 if desired is not None:

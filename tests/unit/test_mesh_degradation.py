@@ -143,3 +143,28 @@ def test_a_decoupled_neighbour_sits_at_its_containment_point() -> None:
     leaders = graph.leader_index
     w_row = graph.containment_weights[1]
     assert np.allclose(moved.acceleration[j], w_row @ state.acceleration[leaders])
+
+
+def test_leaders_not_heard_yet_at_the_start_end_the_hold_on_their_first_state() -> None:
+    """Real time: a follower's first tick can come before its leaders' first state of mission
+    time. That hold ends on the tick both are heard, without the flapping link's dwell; a leader
+    lost after it was heard still waits the dwell."""
+    p = _mini_policy(resume_after_s=0.5)
+    d = p.update(0.0, [False, False, True], own=[-2.0, 0.0, 0.0, 0.0])
+    assert d.action is HOLD and "first state" in d.reason
+    assert d.hold_target == (-2.0, 0.0, 0.0, 0.0)  # on the ground where it stands
+    assert p.update(0.01, [True, False, True]).action is HOLD  # L2 not heard yet
+    assert p.update(0.02, [True, True, True], desired=[0, 0, 0.1, 0]).action is NOMINAL
+    # Heard once and lost: the ordinary hold with its dwell.
+    d = p.update(0.03, [False, True, True])
+    assert d.action is HOLD and "lost L1" in d.reason
+    assert p.update(0.04, [True, True, True]).action is HOLD
+    assert p.update(0.55, [True, True, True]).action is NOMINAL
+
+
+def test_a_leader_lost_while_another_was_never_heard_keeps_the_dwell() -> None:
+    p = _mini_policy(resume_after_s=0.5)
+    assert p.update(0.0, [True, False, True], own=[0, 0, 0, 0]).action is HOLD  # L2 late
+    assert p.update(0.01, [False, False, True]).action is HOLD  # and L1, heard, is lost
+    assert p.update(0.02, [True, True, True]).action is HOLD
+    assert p.update(0.6, [True, True, True]).action is NOMINAL
