@@ -1,7 +1,8 @@
 """``sitl-bridge``: emulated PX4 autopilots for a fleet, on the batched 6-DOF physics.
 
     sitl-bridge --config FLEET.toml [--vehicles ID,...] [--lockstep | --realtime]
-                [--out DIR] [--gcs] [--duration S] [--log-level LEVEL]
+                [--out DIR] [--gcs] [--duration S] [--mission-zero S|stdin]
+                [--log-level LEVEL]
 
 Each served vehicle k (its position in the fleet file) is PX4 instance k: sysid k+1, compid 1,
 UDP 14580+k → 14540+k (and 18570+k → 14550 with ``--gcs``) unless ``[sitl]`` says otherwise.
@@ -36,6 +37,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="write states.csv and bridge_stats.json here")
     p.add_argument("--gcs", action="store_true", help="also open the GCS links (18570+k)")
     p.add_argument("--duration", type=positive_float, help="stop after this many simulated seconds")
+    p.add_argument(
+        "--mission-zero",
+        metavar="S|stdin",
+        help="bridge time of mission time 0, which [wind] start_s counts from (default: the "
+        "fleet file's start_at_s, or 0 for start = \"fleet\"); 'stdin': fleet sitl says",
+    )
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return p
 
@@ -55,6 +62,7 @@ def _select(config, text: str | None):
 def _spec(argv: list[str] | None):
     from sitl_bridge.bridge.core import tick_us_for
     from sitl_bridge.bridge.endpoints import resolve_endpoints
+    from sitl_bridge.bridge.mission_clock import default_mission_zero, parse_mission_zero
     from sitl_bridge.bridge.runner import RunSpec
     from sitl_bridge.config import ClockMode, load_simulation_config
 
@@ -72,7 +80,12 @@ def _spec(argv: list[str] | None):
     served = _select(config, args.vehicles)
     tick_us_for(config, sim, clock)
     endpoints = resolve_endpoints(config, sim.sitl, served, args.gcs or sim.sitl.gcs)
-    spec = RunSpec(config, sim, tuple(served), endpoints, clock, args.out, args.duration)
+    zero = (
+        default_mission_zero(config)
+        if args.mission_zero is None
+        else parse_mission_zero(args.mission_zero)
+    )  # default: what the fleet file says (start_at_s, or 0 when agreed at run time)
+    spec = RunSpec(config, sim, tuple(served), endpoints, clock, args.out, args.duration, zero)
     return spec, args.log_level
 
 

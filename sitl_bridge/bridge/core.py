@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,8 +24,10 @@ from sitl_bridge.autopilot.telemetry import Snapshot
 from sitl_bridge.autopilot.timesync import TimeBase
 from sitl_bridge.autopilot.vehicle import EmulatedPx4, Quirks, VehicleSetup
 from sitl_bridge.bridge.endpoints import VehicleEndpoints
+from sitl_bridge.bridge.mission_clock import default_mission_zero
 from sitl_bridge.bridge.truth import TruthWriter
 from sitl_bridge.config import ClockMode, LocalOrigin, PlantKind, SimulationConfig
+from sitl_bridge.wind.field import CalmAir
 from sitl_bridge.world import build_plant, build_wind
 
 log = logging.getLogger("sitl_bridge")
@@ -70,6 +73,10 @@ class Bridge:
         self.plant = build_plant(subset, sim, PlantKind.SIX_DOF)
         self.wind_field = build_wind(subset, sim)
         self.wind = np.zeros((len(self.served), 3))
+        self.mission_zero_s: float | None = default_mission_zero(config)
+        """Bridge time of mission time 0, which the wind's schedule counts from
+        (:mod:`sitl_bridge.bridge.mission_clock`); None: not known yet, the air stays calm."""
+        self._zero_told = False
         self.now_us = 0
         self.truth = truth
         self.ticks = 0
@@ -138,6 +145,32 @@ class Bridge:
                 self._errors_logged.add(key)
                 log.exception("vehicle %s: internal error in %s", v.setup.vehicle_id, what)
 
+    def wait_for_mission_zero(self) -> None:
+        """Calm air until :meth:`set_mission_zero` (``--mission-zero stdin``)."""
+        if not self._zero_told:
+            self.mission_zero_s = None
+
+    def set_mission_zero(self, bridge_s: float) -> bool:
+        """Mission time 0 is bridge time ``bridge_s`` from now on; once only (the wind's clock
+        must not jump). False, with a warning, when refused or too late for the wind's start."""
+        if self._zero_told:
+            if bridge_s != self.mission_zero_s:
+                log.warning(
+                    "mission zero already %.6f s; %.6f s ignored", self.mission_zero_s, bridge_s
+                )
+            return False
+        self._zero_told = True
+        self.mission_zero_s = bridge_s
+        start = getattr(self.wind_field, "start_s", 0.0)
+        log.info(
+            "mission zero at bridge time %.6f s (wind from %.3f s)", bridge_s, bridge_s + start
+        )
+        late = self.now - (bridge_s + start)
+        if late > 0.0 and not isinstance(self.wind_field, CalmAir):
+            log.warning("mission zero came %.3f s after the wind was due: it starts now", late)
+            return False
+        return True
+
     def serve_inboxes(self) -> None:
         """Handle what arrived, at the current instant, without advancing time (lockstep waits:
         a companion setting up before its first answer gets its acks and parameters now)."""
@@ -152,7 +185,9 @@ class Bridge:
             self._guard(v, "receive", v.process_inbox, before)
         for v in self.vehicles:
             self._guard(v, "update", v.update, self.dt)
-        wind = self.wind_field.sample(before / 1e6, self.plant.position, self.plant.velocity)
+        zero = self.mission_zero_s
+        mission_t = -math.inf if zero is None else before / 1e6 - zero
+        wind = self.wind_field.sample(mission_t, self.plant.position, self.plant.velocity)
         self.wind = np.asarray(wind, dtype=float)
         self.plant.step(self.dt, self.wind)
         self.now_us = before + self.tick_us

@@ -40,6 +40,7 @@ class BridgeProcess:
             self.args,
             cwd=self.cwd,
             env=self.env,
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
             text=True,
@@ -61,6 +62,18 @@ class BridgeProcess:
             self.stdout_lines.append(line.rstrip("\n"))
             if line.startswith(READY):
                 self._ready.set()
+
+    def tell(self, line: str) -> bool:
+        """One control line to the bridge's stdin (``--mission-zero stdin``); False if gone."""
+        proc = self.proc
+        if proc is None or proc.stdin is None or proc.poll() is not None:
+            return False
+        try:
+            proc.stdin.write(line)
+            proc.stdin.flush()
+        except (BrokenPipeError, OSError, ValueError):
+            return False
+        return True
 
     @property
     def pid(self) -> int:

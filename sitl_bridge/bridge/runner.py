@@ -23,6 +23,7 @@ from companion.link.udp import DrainingEndpoint
 from sitl_bridge.bridge.core import Bridge
 from sitl_bridge.bridge.endpoints import VehicleEndpoints
 from sitl_bridge.bridge.lockstep import LockstepGate, run_lockstep
+from sitl_bridge.bridge.mission_clock import STDIN, follow_stdin
 from sitl_bridge.bridge.realtime import RealtimeStats, run_realtime
 from sitl_bridge.bridge.truth import TruthWriter
 from sitl_bridge.config import ClockMode, SimulationConfig
@@ -50,6 +51,9 @@ class RunSpec:
     """Run directory for ``states.csv`` and ``bridge_stats.json`` (None: record nothing)."""
     duration_s: float | None
     """Stop after this much simulated time (None: until a signal)."""
+    mission_zero: float | str = 0.0
+    """Bridge time of mission time 0 (the wind's schedule counts from it), or ``"stdin"``: the
+    harness will say (:mod:`sitl_bridge.bridge.mission_clock`)."""
 
 
 class StartError(RuntimeError):
@@ -122,6 +126,10 @@ async def serve(spec: RunSpec, ready=None) -> dict:
             gate = LockstepGate(
                 bridge, s.lockstep_timeout_s, s.lockstep_start_timeout_s, s.lockstep_resend_s
             )
+        if spec.mission_zero == STDIN:
+            bridge.wait_for_mission_zero()
+        else:
+            bridge.set_mission_zero(float(spec.mission_zero))
         bridge.record_initial()
         if ready is not None:
             ready(bridge)
@@ -139,11 +147,16 @@ async def serve(spec: RunSpec, ready=None) -> dict:
 
         async with asyncio.TaskGroup() as tasks:
             keeper = tasks.create_task(_housekeeping(bridge, spec, started, cpu0, extra))
+            told = None
+            if spec.mission_zero == STDIN:
+                told = tasks.create_task(follow_stdin(bridge.set_mission_zero))
             if gate is not None:
                 await run_lockstep(bridge, gate, stop, until)
             else:
                 await run_realtime(bridge, stop, until, rt_stats, drain)
             keeper.cancel()
+            if told is not None:
+                told.cancel()
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

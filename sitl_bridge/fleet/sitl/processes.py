@@ -25,6 +25,7 @@ from collections.abc import Callable
 from companion.config import ConfigError
 from companion.settings import parse_link_section
 from sitl_bridge.bridge.harness import BridgeProcess
+from sitl_bridge.bridge.mission_clock import STDIN, format_line
 from sitl_bridge.config import load_simulation_config
 from sitl_bridge.fleet.sitl.netns import netns_down, netns_up, spawn
 from sitl_bridge.fleet.sitl.run import STALL_S, Child, SitlError, SitlRun
@@ -46,9 +47,10 @@ def _start_autopilots(run: SitlRun, clock: str, say: Callable[[str], None]) -> N
             _process_failure(run, str(exc))
             raise SitlError(str(exc)) from None
         return
-    run.bridge = BridgeProcess(
-        ["--config", str(run.config_path), clock, "--out", str(run.options.out / "bridge")]
-    )
+    args = ["--config", str(run.config_path), clock, "--out", str(run.options.out / "bridge")]
+    if mission_offset_s(run.config) is None:  # agreed by the companions: told once read
+        args += ["--mission-zero", STDIN]
+    run.bridge = BridgeProcess(args)
     try:
         run.bridge.start(timeout=180.0)
     except RuntimeError:
@@ -173,6 +175,8 @@ def _watch_mission(run: SitlRun, watch: Watch, agreed: bool, started, budget, sa
         elif agreed and not math.isfinite(watch.offset):
             found = agreed_offset_s(run)
             watch.offset = math.inf if found is None else found
+            if found is not None and run.bridge is not None:
+                run.bridge.tell(format_line(found))  # the wind's schedule is mission time
         offset = run.mission_offset_s = watch.offset
         bridge_now = latest_time(truth)
         now = bridge_now - offset
