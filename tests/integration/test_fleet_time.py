@@ -30,6 +30,8 @@ IDS = ("L1", "L2", "F1")
 BOOT_S = {"L1": 0.0, "L2": 2.5, "F1": 5.0}
 LIFT_M = {"L2": 1.4, "F1": -0.7}
 TAKEOFF_M = 1.0
+WIND_START_S = 2.0
+"""Mission time the (steady, gentle) wind starts: the bridge must count it from the agreed start."""
 
 
 def fleet_file(path: Path, base: int, sitl: dict | None = None, link: dict | None = None) -> Path:
@@ -47,6 +49,12 @@ def fleet_file(path: Path, base: int, sitl: dict | None = None, link: dict | Non
         **(sitl or {}),
     }
     d["link"] = {"start": "fleet", **(link or {})}
+    d["wind"] = {
+        "model": "von_karman",
+        "start_s": WIND_START_S,
+        "mean_speed_m_s": 1.0,
+        "sigma_m_s": [0.0, 0.0, 0.0],
+    }
     d["controller"]["rate_hz"] = 50.0
     d["mission"]["duration_s"] = 8.0
     path.write_text(dumps(d, header=f"test_fleet_time, ports {base}..{base + 99}"))
@@ -111,7 +119,24 @@ def check_flight(run: Path, lockstep: bool) -> dict:
             assert err < 0.01, (vid, err)
         figures[vid] = {"accepted": accepted, "offsets_ms": offsets, "t0": t0}
     assert len(agreed) == 1, agreed  # every companion computed the same start
+    figures["wind_from_s"] = check_wind_on_mission_time(run)
     return figures
+
+
+def check_wind_on_mission_time(run: Path) -> float:
+    """The bridge started the wind at ``WIND_START_S`` of mission time, as ``fleet sim`` does,
+    not of its own clock (the agreed start is seconds after the bridge's time 0)."""
+    vid = IDS[0]
+    first = next(r for r in flight_rows(run, vid) if r["mode"] == "flying")
+    zero = float(first["state_boot_ms"]) / 1000.0 - BOOT_S[vid] - float(first["t"])
+    assert zero > WIND_START_S  # otherwise bridge time would pass the test too
+    with (run / "bridge" / "states.csv").open() as fh:
+        windy = next(
+            float(r["t"]) for r in csv.DictReader(fh) if float(r["wind_x"]) or float(r["wind_y"])
+        )
+    mission_s = windy - zero
+    assert WIND_START_S - 0.02 <= mission_s <= WIND_START_S + 0.1, (windy, zero)
+    return mission_s
 
 
 @pytest.mark.parametrize("slow", [False, True], ids=["offsets", "offsets+slow-commander"])
