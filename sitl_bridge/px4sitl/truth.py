@@ -40,9 +40,15 @@ SIH_T_MAX_N = 5.0
 """SIH_T_MAX: thrust of one rotor at full command (the thrust column is the sum, newtons)."""
 _REQUESTS = (
     (mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 50.0),
+    # px4-rc.mavlink streams it at 200 Hz on this port; rows sample the motors at 50 Hz, and
+    # eight vehicles' 1,600 messages a second parsed in Python starved the thread under load
+    (mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, 50.0),
     (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0),
     (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 2.0),
 )
+DRAIN_PER_PASS = 64
+"""Datagrams read from one instance's socket before the others (and the rows) get their turn:
+a socket that always has data must not keep the thread from writing."""
 
 
 @dataclass
@@ -124,7 +130,7 @@ class TruthRecorder:
                 self._flushed = time.monotonic()
 
     def _receive(self, v: _Vehicle) -> None:
-        while True:
+        for _ in range(DRAIN_PER_PASS):
             try:
                 data, addr = v.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
