@@ -193,6 +193,9 @@ class TruthRecorder:
             self._next_t = math.ceil(min(v.samples[-1][0] for v in live) / GRID_S) * GRID_S
         while True:
             g = self._next_t
+            if g > now - self.epoch:
+                return  # never ahead of the clock: with every vehicle silent for STALE_S
+                # nobody is waited for, and this loop used to spin here for ever
             waiting = [v for v in live if v.samples[-1][0] < g and now - v.last_arrival < STALE_S]
             if waiting:
                 return

@@ -101,7 +101,6 @@ def test_rows_keep_coming_for_every_vehicle_while_one_port_is_flooded(tmp_path) 
         rows = list(csv.DictReader(fh))
     per_vehicle = {v.id: sum(1 for r in rows if r["vehicle"] == v.id) for v in config.vehicles}
     # the 50 Hz grid over most of the flood, for every vehicle, the flooded one too
-    print(per_vehicle)
     assert min(per_vehicle.values()) >= 0.5 * FLOOD_S / 0.02, per_vehicle
     assert any(float(r["motor_0"]) == 0.5 for r in rows if r["vehicle"] == "L1")
     parser = mavlink.MAVLink(None)
@@ -111,3 +110,36 @@ def test_rows_keep_coming_for_every_vehicle_while_one_port_is_flooded(tmp_path) 
             if m.get_type() == "COMMAND_LONG":
                 asked[int(m.param1)] = m.param2
     assert asked.get(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS) == 1e6 / 50.0  # not 200 Hz
+
+
+def test_a_fleet_wide_silence_longer_than_the_stale_time_does_not_stop_the_recorder(tmp_path):
+    """Every PX4 quiet for 1.5 s (a loaded box at the companions' start): with nobody left to
+    wait for, the row loop ran ahead of the clock for ever and the run could not be scored."""
+    config = parse_fleet_config(minimal_fleet())
+    n = len(config.vehicles)
+    if not _ports_free(n):
+        pytest.fail("PX4 truth ports 19410.. are taken (a PX4 fleet running?)")
+    recorder = TruthRecorder(config, tmp_path / "states.csv")
+    mavs = [mavlink.MAVLink(None, srcSystem=k + 1, srcComponent=1) for k in range(n)]
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            for k in range(n):
+                out.sendto(_state(mavs[k], config.fleet.origin), ("127.0.0.1", 19410 + k))
+            time.sleep(0.02)
+
+    try:
+        send_for(0.5)
+        time.sleep(1.5)  # longer than STALE_S: every vehicle stale
+        resumed = time.monotonic() - recorder.epoch
+        send_for(1.0)
+        time.sleep(0.2)
+    finally:
+        recorder.close()
+        out.close()
+    with (tmp_path / "states.csv").open() as fh:
+        after = [r for r in csv.DictReader(fh) if float(r["t"]) > resumed + 0.1]
+    for v in config.vehicles:
+        assert sum(1 for r in after if r["vehicle"] == v.id) >= 20, (v.id, len(after))
