@@ -62,7 +62,7 @@ def _select(config, text: str | None):
 def _spec(argv: list[str] | None):
     from sitl_bridge.bridge.core import tick_us_for
     from sitl_bridge.bridge.endpoints import resolve_endpoints
-    from sitl_bridge.bridge.mission_clock import default_mission_zero, parse_mission_zero
+    from sitl_bridge.bridge.mission_clock import parse_mission_zero
     from sitl_bridge.bridge.runner import RunSpec
     from sitl_bridge.config import ClockMode, load_simulation_config
 
@@ -80,11 +80,8 @@ def _spec(argv: list[str] | None):
     served = _select(config, args.vehicles)
     tick_us_for(config, sim, clock)
     endpoints = resolve_endpoints(config, sim.sitl, served, args.gcs or sim.sitl.gcs)
-    zero = (
-        default_mission_zero(config)
-        if args.mission_zero is None
-        else parse_mission_zero(args.mission_zero)
-    )  # default: what the fleet file says (start_at_s, or 0 when agreed at run time)
+    # None: what the fleet file says (start_at_s, or 0 when agreed at run time)
+    zero = None if args.mission_zero is None else parse_mission_zero(args.mission_zero)
     spec = RunSpec(config, sim, tuple(served), endpoints, clock, args.out, args.duration, zero)
     return spec, args.log_level
 

@@ -51,9 +51,9 @@ class RunSpec:
     """Run directory for ``states.csv`` and ``bridge_stats.json`` (None: record nothing)."""
     duration_s: float | None
     """Stop after this much simulated time (None: until a signal)."""
-    mission_zero: float | str = 0.0
-    """Bridge time of mission time 0 (the wind's schedule counts from it), or ``"stdin"``: the
-    harness will say (:mod:`sitl_bridge.bridge.mission_clock`)."""
+    mission_zero: float | str | None = None
+    """Bridge time of mission time 0 (the wind's schedule counts from it); ``"stdin"``: the
+    harness will say; None: what the fleet file says (:mod:`sitl_bridge.bridge.mission_clock`)."""
 
 
 class StartError(RuntimeError):
@@ -128,8 +128,9 @@ async def serve(spec: RunSpec, ready=None) -> dict:
             )
         if spec.mission_zero == STDIN:
             bridge.wait_for_mission_zero()
-        else:
-            bridge.set_mission_zero(float(spec.mission_zero))
+        else:  # logged either way: where the wind's schedule starts
+            zero = bridge.mission_zero_s if spec.mission_zero is None else spec.mission_zero
+            bridge.set_mission_zero(float(zero))  # type: ignore[arg-type]
         bridge.record_initial()
         if ready is not None:
             ready(bridge)
