@@ -19,7 +19,13 @@ from companion.control.formation_containment import FleetState
 from companion.control.safety.barrier import Fleet, PairRows, fleet_arrays, kernel_parameters
 from companion.control.safety.lag import ActuationModel
 from companion.control.safety.qp import LimitPolytope
-from companion.control.safety.rows_kernel import detour_push, pair_kernel, residuals, summary
+from companion.control.safety.rows_kernel import (
+    detour_push,
+    filter_rows,
+    pair_kernel,
+    residuals,
+    summary,
+)
 from companion.control.safety.settings import SafetySettings
 from companion.control.settings import CommandLimits
 
@@ -74,19 +80,26 @@ class SafetyFilter:
             np.array([xy_lag, xy_lag, settings.actuation_lag_z_s]),
             np.array([xy_delay, xy_delay, settings.actuation_delay_z_s]),
         )
-        self.last_fleet: Fleet | None = None
-        """The snapshot of the last call (diagnostics and tests)."""
+        self._last: tuple | None = None
+        """The fields of :attr:`last_fleet`."""
         self._unknown_until: np.ndarray | None = None
         """(N,) per vehicle, the end of the latest step whose command the model did not know."""
         self._parameters = kernel_parameters(
             settings, self.safety_distance_m + settings.margin_m, self.command_change_m_s2
         )
+        self._constants = np.array([settings.command_hold_s, self.command_change_m_s2, AGE_TOL])
+        """What :func:`.lag_kernel.observe_step` needs besides the model."""
 
     def reset(self) -> None:
         """Forget the actuation model (after offboard was left, or the fleet restarted)."""
         self.model.reset()
-        self.last_fleet = None
+        self._last = None
         self._unknown_until = None
+
+    @property
+    def last_fleet(self) -> Fleet | None:
+        """The snapshot of the last call (diagnostics and tests), built when asked for."""
+        return None if self._last is None else Fleet(*self._last)
 
     def observe(
         self,
@@ -97,60 +110,42 @@ class SafetyFilter:
         cooperative: np.ndarray | None = None,
     ) -> Fleet:
         """Advance the actuation model to ``t`` and take the snapshot the rows are built from."""
-        n = len(state.yaw)
-        command = state.acceleration[:, :3]
-        ages = np.asarray(ages, dtype=float)
-        self.model.update(t, command)
-        flat_p, flat_v = self.model.predicted_state(state.position, state.velocity)
-        fresh, lag_error = self._freshness(t, ages)
-        if fresh.any():
-            prev_p, prev_v = self.model.predicted_state_at_previous(state.position, state.velocity)
-            flat_p = np.where(fresh[:, None], prev_p, flat_p)
-            flat_v = np.where(fresh[:, None], prev_v, flat_v)
-        self.last_fleet = Fleet(
-            flat_position=flat_p,
-            flat_velocity=flat_v,
-            position=state.position,
-            velocity=state.velocity,
-            command=command,
-            ages=np.asarray(ages, dtype=float),
-            landed=np.zeros(n, dtype=bool) if landed is None else np.asarray(landed, dtype=bool),
-            cooperative=(
-                np.ones(n, dtype=bool) if cooperative is None else np.asarray(cooperative, bool)
-            ),
-            fresh=fresh,
-            lag_error=lag_error,
-        )
+        self._observe(t, state, ages, landed, cooperative)
         return self.last_fleet
 
-    def _freshness(self, t: float, ages: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Which states are fresh (see :class:`Fleet`), and their estimates' residual lag.
-
-        Fresh: stamped at the model's previous update, within ``command_hold_s``, so the command
-        the model just recorded for the last step is the one the vehicle flew; and no command the
-        model did not know is still in its dead-time window. An unknown command (a late or lost
-        packet, a reset) leaves the estimate of the actual acceleration off by at most
-        ``command_change_m_s2``, decaying with the lag once it has passed the dead time.
-        """
-        n = len(ages)
-        hold, previous = self.settings.command_hold_s, self.model.previous
-        if self._unknown_until is None or len(self._unknown_until) != n or previous is None:
+    def _observe(self, t, state: FleetState, ages, landed, cooperative) -> tuple:
+        """:meth:`observe` without building the :class:`Fleet`: its fields, in field order, as
+        the kernels take them (contiguous; copies only where needed)."""
+        n = len(state.yaw)
+        position = np.ascontiguousarray(state.position, dtype=float)
+        velocity = np.ascontiguousarray(state.velocity, dtype=float)
+        command = state.acceleration[:, :3]
+        ages = np.ascontiguousarray(ages, dtype=float)
+        self.model.update(t, command)
+        until = self._unknown_until
+        if until is None or len(until) != n or self.model.previous is None:  # nothing fresh yet
+            flat_p, flat_v = self.model.predicted_state(position, velocity)
             self._unknown_until = np.full(n, float(t))
-            return np.zeros(n, dtype=bool), np.zeros((n, 2))
-        t_prev = previous[0]
-        step = t - t_prev
-        known = (ages == 0.0) | ((np.abs(ages - step) <= AGE_TOL) & (ages <= hold + AGE_TOL))
-        self._unknown_until = np.where(known, self._unknown_until, float(t))
-        lag, delay = float(self.model.lag[0]), float(self.model.delay.max())
-        clean = self._unknown_until <= t_prev - delay + AGE_TOL
-        theta = float(self.model.delay[0])
-        since = np.maximum(t_prev - self._unknown_until - theta, 0.0)
-        off = self.command_change_m_s2 * np.exp(-since / lag) if lag > 0.0 else np.zeros(n)
-        velocity_error = lag * off  # y' = v + T a
-        # Fresh only where that beats assuming the command unknown over the whole age.
-        fresh = known & (ages > 0.0) & clean & (velocity_error < self.command_change_m_s2 * ages)
-        velocity_error = np.where(fresh, velocity_error, 0.0)
-        return fresh, np.column_stack([velocity_error, velocity_error * theta])
+            fresh, lag_error = np.zeros(n, dtype=bool), np.zeros((n, 2))
+        else:
+            flat_p, flat_v, fresh, lag_error = self.model.observe(
+                position, velocity, ages, until, self._constants
+            )
+        self._last = (
+            flat_p,
+            flat_v,
+            position,
+            velocity,
+            np.ascontiguousarray(command, dtype=float),
+            ages,
+            np.zeros(n, dtype=bool) if landed is None else np.ascontiguousarray(landed, bool),
+            np.ones(n, dtype=bool)
+            if cooperative is None
+            else np.ascontiguousarray(cooperative, bool),
+            fresh,
+            lag_error,
+        )
+        return self._last
 
     def rows(self, own: Sequence[int] | np.ndarray, fleet: Fleet) -> PairRows:
         """The barrier rows of ``own`` against everyone in ``fleet`` (what :meth:`filter` keeps)."""
@@ -176,29 +171,23 @@ class SafetyFilter:
         vehicles declared landed (no longer obstacles); ``cooperative`` those running this
         filter (default: every vehicle heard).
         """
-        own = np.asarray(own, dtype=int)
-        nominal = np.asarray(nominal, dtype=float)
-        rows = self.rows(own, self.observe(t, state, ages, landed, cooperative))
-        violation = residuals(rows.normal, nominal, rows.bound, rows.considered)
+        own = np.asarray(own, dtype=np.int64)
+        nominal = np.ascontiguousarray(nominal, dtype=float)
+        fleet = self._observe(t, state, ages, landed, cooperative)
+        pairs, violation, blocked, any_blocked, summarised = filter_rows(
+            own, *fleet, self._parameters, nominal, VIOLATION_TOL, ACTIVE_TOL
+        )
         out = nominal.copy()
         infeasible = np.zeros(len(own), dtype=bool)
-        for r in np.flatnonzero((violation > VIOLATION_TOL).any(axis=1)):
-            keep = rows.considered[r]
-            a = -rows.normal[r, keep]
-            speed = float(np.linalg.norm(state.velocity[own[r]]))
-            reference = nominal[r] + self._detour(rows.normal[r], violation[r], speed)
-            u = self.polytope.solve(reference, a, rows.bound[r, keep])
-            if u is None:
-                infeasible[r] = True
-                u = self.polytope.least_violation(reference, a, rows.bound[r, keep])
-            if u is None:  # not expected: the relaxed problem is always feasible
-                worst = int(np.argmax(violation[r]))
-                u = self.polytope.longest_along(rows.normal[r, worst])
-            out[r] = u
-        residual = residuals(rows.normal, out, rows.bound, rows.considered)
-        correction, active, min_h, considered = summary(
-            out, nominal, rows.h, rows.considered, residual, ACTIVE_TOL
-        )
+        correction, active, min_h, considered = summarised
+        rows = PairRows(*pairs)
+        if any_blocked:
+            for r in np.flatnonzero(blocked):
+                out[r] = self._corrected(r, own, state, nominal, rows, violation, infeasible)
+            residual = residuals(rows.normal, out, rows.bound, rows.considered)
+            correction, active, min_h, considered = summary(
+                out, nominal, rows.h, rows.considered, residual, ACTIVE_TOL
+            )
         info = SafetyInfo(
             t=float(t),
             intervened=correction > 0.0,
@@ -210,6 +199,22 @@ class SafetyFilter:
             silent=rows.silent,
         )
         return out, info
+
+    def _corrected(self, r, own, state, nominal, rows, violation, infeasible) -> np.ndarray:
+        """Row ``r``'s QP: the nearest command inside its barriers and the limits, else the
+        least-violation fallback (``infeasible[r]`` set)."""
+        keep = rows.considered[r]
+        a = -rows.normal[r, keep]
+        speed = float(np.linalg.norm(state.velocity[own[r]]))
+        reference = nominal[r] + self._detour(rows.normal[r], violation[r], speed)
+        u = self.polytope.solve(reference, a, rows.bound[r, keep])
+        if u is None:
+            infeasible[r] = True
+            u = self.polytope.least_violation(reference, a, rows.bound[r, keep])
+        if u is None:  # not expected: the relaxed problem is always feasible
+            worst = int(np.argmax(violation[r]))
+            u = self.polytope.longest_along(rows.normal[r, worst])
+        return u
 
     def _detour(self, normal: np.ndarray, violation: np.ndarray, speed: float) -> np.ndarray:
         """The blocked part of the nominal command, turned right of each blocking vehicle.

@@ -15,10 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from companion.control.safety.lag_kernel import (
+    advance,
     count_at_or_before,
     finite_commands,
     first_order_gain,
     lag_step,
+    observe_step,
     predicted,
 )
 
@@ -45,8 +47,6 @@ class ActuationModel:
         self.previous: tuple[float, np.ndarray] | None = None
         """(time, estimate) of the update before the last one, None until there is one: what a
         state stamped then is predicted from (:meth:`predicted_state_at_previous`)."""
-        self._gain_dt = -1.0
-        self._gain_value = np.ones(3)
 
     def reset(self) -> None:
         """Forget everything: the next update assumes every vehicle in steady state."""
@@ -56,6 +56,33 @@ class ActuationModel:
 
     def update(self, t: float, commands: np.ndarray) -> None:
         """Advance to ``t``; ``commands`` (N, 3): what each vehicle sent since the last update."""
+        estimate = self.estimate
+        if (
+            estimate is None
+            or estimate.shape[0] != len(commands)
+            or t < self._t
+            or self._hi == len(self._start_buf)
+        ):
+            self._restart_or_compact(t, commands)
+            return
+        self.previous = (self._t, estimate)
+        self.estimate, self._lo, self._hi = advance(
+            commands,
+            estimate,
+            self._start_buf,
+            self._command_buf,
+            self._lo,
+            self._hi,
+            self._t,
+            float(t),
+            self.lag,
+            self.delay,
+            TIME_TOL,
+        )
+        self._t = float(t)
+
+    def _restart_or_compact(self, t: float, commands: np.ndarray) -> None:
+        """:meth:`update` on the first step, after a reset or a restart, or with the ring full."""
         u = finite_commands(commands)
         if self.estimate is None or self.estimate.shape != u.shape or t < self._t:
             self.estimate = u.copy()
@@ -80,7 +107,7 @@ class ActuationModel:
         self._start_buf[self._hi], self._command_buf[self._hi] = self._t, u
         self._hi += 1
         # What reached the autopilot a dead time ago drives the lag.
-        gain = self._gain(t - self._t)
+        gain = first_order_gain(self.lag, float(t - self._t))
         self.previous = (self._t, self.estimate)
         self.estimate = lag_step(
             self.estimate, self._starts, self._commands, self._t, self.delay, gain, TIME_TOL
@@ -95,13 +122,6 @@ class ActuationModel:
     def _commands(self) -> np.ndarray:
         """(H, N, 3) the commands sent since the oldest moment still needed."""
         return self._command_buf[self._lo : self._hi]
-
-    def _gain(self, dt: float) -> np.ndarray:
-        """Discrete first-order step over ``dt`` per axis (cached: the step rarely changes)."""
-        if dt != self._gain_dt:
-            self._gain_value = first_order_gain(self.lag, float(dt))
-            self._gain_dt = dt
-        return self._gain_value
 
     def predicted_state_at_previous(self, position: np.ndarray, velocity: np.ndarray) -> tuple:
         """(y, y') theta ahead of the previous update, for states stamped then (None before).
@@ -122,6 +142,26 @@ class ActuationModel:
         """
         acc = self.estimate if self.estimate is not None else np.zeros_like(velocity)
         return self._predicted_at(position, velocity, acc, self._t)
+
+    def observe(self, position, velocity, ages, until, constants) -> tuple:
+        """The safety filter's snapshot after an update with a previous one (compiled:
+        :func:`.lag_kernel.observe_step`) -> (y, y', fresh, lag_error); ``until`` is updated."""
+        t_prev, previous = self.previous
+        return observe_step(
+            self._t,
+            t_prev,
+            position,
+            velocity,
+            self.estimate,
+            previous,
+            self.lag,
+            self.delay,
+            self._starts,
+            self._commands,
+            ages,
+            until,
+            constants,
+        )
 
     def _predicted_at(self, position, velocity, acc, t: float) -> tuple:
         """The compiled prediction at time ``t`` from the commands in the pipe."""

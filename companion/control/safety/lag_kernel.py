@@ -2,8 +2,9 @@
 
 :class:`~companion.control.safety.lag.ActuationModel` keeps its ring buffer in Python; these
 kernels do what took it ~30 numpy calls a step: the commands in force a dead time ago, the lag
-update, and the predicted state. Sums over the buffer run oldest first from zero, as numpy's
-einsum added them.
+update, and the predicted state; :func:`advance` and :func:`observe_step` are a steady step of
+the model and the safety filter's snapshot, each one call. Sums over the buffer run oldest first
+from zero, as numpy's einsum added them.
 """
 
 from __future__ import annotations
@@ -92,3 +93,75 @@ def first_order_gain(lag, dt):
     for d in range(3):
         out[d] = -np.expm1(-(dt / lag[d])) if lag[d] > 0.0 else 1.0
     return out
+
+
+@njit(**JIT)
+def advance(commands, estimate, starts, command_buf, lo, hi, t_model, t, lag, delay, tol):
+    """ActuationModel.update's steady step in one call: drop what is past the dead time, push
+    the commands at ``t_model`` into the ring (not full: the caller compacts first) and step
+    the lag to ``t``. -> (estimate, lo, hi)."""
+    u = finite_commands(commands)
+    horizon = t_model - delay.max()
+    drop = count_at_or_before(starts[lo:hi], horizon + tol) - 1
+    lo += max(0, drop)
+    starts[hi] = t_model
+    command_buf[hi] = u
+    hi += 1
+    gain = first_order_gain(lag, t - t_model)
+    return lag_step(estimate, starts[lo:hi], command_buf[lo:hi], t_model, delay, gain, tol), lo, hi
+
+
+@njit(**JIT)
+def _freshness(t, t_prev, ages, unknown_until, lag, delay_max, theta, hold, change, tol):
+    """Which states are fresh (see :class:`barrier.Fleet`), and their estimates' residual lag
+    -> (fresh (N,), lag_error (N, 2)); ``unknown_until`` is updated in place.
+
+    Fresh: stamped at the model's previous update, within ``command_hold_s``, so the command the
+    model just recorded for the last step is the one the vehicle flew; and no command the model
+    did not know is still in its dead-time window. An unknown command (a late or lost packet, a
+    reset) leaves the estimate of the actual acceleration off by at most the command change
+    bound, decaying with the lag once it has passed the dead time. ``np.exp`` here is libm's,
+    as numpy's float64 exp is on CPUs without AVX-512F (this box): the same bits."""
+    n = len(ages)
+    step = t - t_prev
+    fresh = np.empty(n, dtype=np.bool_)
+    lag_error = np.empty((n, 2))
+    for j in range(n):
+        a = ages[j]
+        known = (a == 0.0) or ((np.abs(a - step) <= tol) and (a <= hold + tol))
+        if not known:
+            unknown_until[j] = t
+        clean = unknown_until[j] <= (t_prev - delay_max) + tol
+        since = (t_prev - unknown_until[j]) - theta
+        since = since if (since >= 0.0 or since != since) else 0.0  # np.maximum(x, 0.0)
+        off = change * np.exp(-since / lag) if lag > 0.0 else 0.0
+        velocity_error = lag * off
+        ok = known and a > 0.0 and clean and velocity_error < change * a
+        fresh[j] = ok
+        velocity_error = velocity_error if ok else 0.0
+        lag_error[j, 0] = velocity_error
+        lag_error[j, 1] = velocity_error * theta
+    return fresh, lag_error
+
+
+@njit(**JIT)
+def observe_step(
+    t, t_prev, position, velocity, estimate, previous, lag, delay, starts, commands, ages, until, c
+):
+    """SafetyFilter.observe's arithmetic in one call -> (y, y', fresh, lag_error): which states
+    are fresh (``until``: the end of each vehicle's latest unknown step, updated in place;
+    ``c`` = (command_hold_s, command change, age tolerance)) and every flat state theta ahead,
+    a fresh one's predicted from the model's previous update (at ``t_prev``, ``previous``)."""
+    y, y_dot = predicted(position, velocity, estimate, lag, delay, starts, commands, t)
+    fresh, lag_error = _freshness(
+        t, t_prev, ages, until, lag[0], delay.max(), delay[0], c[0], c[1], c[2]
+    )
+    if fresh.any():
+        prev_y, prev_y_dot = predicted(
+            position, velocity, previous, lag, delay, starts, commands, t_prev
+        )
+        for j in range(len(fresh)):
+            if fresh[j]:
+                for d in range(3):
+                    y[j, d], y_dot[j, d] = prev_y[j, d], prev_y_dot[j, d]
+    return y, y_dot, fresh, lag_error

@@ -267,3 +267,29 @@ def detour_push(normal, violation, tol):
             out[1] += b * r1
             out[2] += b * r2
     return out
+
+
+@njit(**JIT)
+def filter_rows(
+    own, fleet_y, fleet_y_dot, position, velocity, command, ages, landed, coop, fresh, lag_err, p,
+    nominal, violation_tol, active_tol
+):  # fmt: skip
+    """SafetyFilter.filter up to its QPs in one call -> (the five of :func:`pair_kernel`, the
+    nominal commands' violation (k, N), blocked (k,): a row violated beyond ``violation_tol``,
+    whether any is, :func:`summary` of the nominal commands: the step's when none is)."""
+    normal, bound, considered, h, silent = pair_kernel(
+        own, fleet_y, fleet_y_dot, position, velocity, command, ages, landed, coop, fresh,
+        lag_err, p
+    )  # fmt: skip
+    violation = residuals(normal, nominal, bound, considered)
+    k, n = bound.shape
+    blocked = np.zeros(k, dtype=np.bool_)
+    for r in range(k):
+        for j in range(n):
+            if violation[r, j] > violation_tol:
+                blocked[r] = True
+    correction, active, min_h, count = summary(
+        nominal, nominal, h, considered, violation, active_tol
+    )
+    rows = (normal, bound, considered, h, silent)
+    return rows, violation, blocked, blocked.any(), (correction, active, min_h, count)
