@@ -134,6 +134,7 @@ _TUNE = ["tune", "configs/paper.toml", "--out", "OUT", "--law", "pid"]
         [*_NEW, "--safety-distance", "-0.3"],
         [*_NEW, "--duration", "inf"],
         [*_NEW, "--duration", "0"],
+        [*_NEW, "--duration", "0.5"],  # below the 1 s a generated mission's segments need
         ["new", "--leaders", "0", "--followers", "1"],
         ["new", "--leaders", "2", "--followers", "-1"],
         ["new", "--leaders", "2.5", "--followers", "1"],
