@@ -1,13 +1,12 @@
 """`fleet sweep` on a real dask.distributed cluster, and replaying its runs with `fleet sim`.
 
-The test starts a scheduler and two worker processes itself (a LocalCluster of processes, used
-only through its address, as a lab's cluster would be) and always shuts them down.
+The cluster (a scheduler and two worker processes, used only through its address) is the
+``dask_scheduler`` fixture of tests/integration/conftest.py, shut down whatever happens.
 """
 
 from __future__ import annotations
 
 import json
-import logging
 
 import pytest
 
@@ -20,34 +19,16 @@ _fleet = run_fleet
 
 
 @pytest.fixture(scope="module")
-def scheduler(tmp_path_factory):
-    from dask.distributed import LocalCluster
-
-    cluster = LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-        local_directory=str(tmp_path_factory.mktemp("dask")),
-    )
-    try:
-        yield cluster.scheduler_address
-    finally:
-        cluster.close()
-
-
-@pytest.fixture(scope="module")
-def swept(scheduler, tmp_path_factory):
+def swept(dask_scheduler, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     proc = _fleet(
         "sweep", str(PAPER), "--runs", "2", "--duration", DURATION, "--out", str(out),
-        "--scheduler", scheduler,
+        "--scheduler", dask_scheduler,
     )  # fmt: skip
     return proc, out
 
 
-def test_a_sweep_runs_every_arm_of_every_draw_on_the_cluster(swept, scheduler):
+def test_a_sweep_runs_every_arm_of_every_draw_on_the_cluster(swept, dask_scheduler):
     proc, out = swept
     assert proc.returncode == 0, proc.stderr
     result = json.loads((out / "sweep.json").read_text())
@@ -67,7 +48,7 @@ def test_a_sweep_runs_every_arm_of_every_draw_on_the_cluster(swept, scheduler):
     assert result["arms"]["filtered"]["collisions"] == 0
     assert result["arms"]["filtered"]["safety_intervention_fraction"]["mean"] > 0
     assert result["arms"]["expanded"]["safety_intervention_fraction"]["mean"] == 0
-    assert len(result["runs"]) == 6 and result["sweep"]["scheduler"] == scheduler
+    assert len(result["runs"]) == 6 and result["sweep"]["scheduler"] == dask_scheduler
     for run in result["runs"]:
         assert (out / run["config"]).is_file() and run["min_separation_m"] > 0
     for name in ("report.md", "min_separation.png", "error_vs_intervention.png"):

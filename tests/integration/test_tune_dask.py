@@ -1,15 +1,14 @@
 """`fleet tune` on a real dask.distributed cluster, and flying what it found with `fleet sim`.
 
-As in test_sweep_dask.py, the test starts a scheduler and two worker processes itself (a
-LocalCluster of processes, used only through its address, as a lab's cluster would be) and
-always shuts them down. Tiny budget, short scenarios: it checks the machinery, not the gains.
+The cluster (a scheduler and two worker processes, used only through its address) is the
+``dask_scheduler`` fixture of tests/integration/conftest.py, shut down whatever happens. Tiny
+budget, short scenarios: it checks the machinery, not the gains.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import logging
 import tomllib
 
 import pytest
@@ -23,39 +22,21 @@ SECONDS = "3"
 
 
 @pytest.fixture(scope="module")
-def scheduler(tmp_path_factory):
-    from dask.distributed import LocalCluster
-
-    cluster = LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-        local_directory=str(tmp_path_factory.mktemp("dask")),
-    )
-    try:
-        yield cluster.scheduler_address
-    finally:
-        cluster.close()
-
-
-@pytest.fixture(scope="module")
-def tuned(scheduler, tmp_path_factory):
+def tuned(dask_scheduler, tmp_path_factory):
     out = tmp_path_factory.mktemp("tune")
     proc = run_fleet(
         "tune", PAPER, "--law", "sgasmc", "--trials", TRIALS, "--draws", "1",
         "--duration", SECONDS, "--mission-duration", SECONDS, "--max-saturation", "0.5",
-        "--scheduler", scheduler, "--out", out, timeout=600,
+        "--scheduler", dask_scheduler, "--out", out, timeout=600,
     )  # fmt: skip
     return proc, out
 
 
-def test_the_study_runs_every_trial_on_the_cluster_and_keeps_its_history(tuned, scheduler):
+def test_the_study_runs_every_trial_on_the_cluster_and_keeps_its_history(tuned, dask_scheduler):
     proc, out = tuned
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["study"]["scheduler"] == scheduler and summary["study"]["workers"] == 2
+    assert summary["study"]["scheduler"] == dask_scheduler and summary["study"]["workers"] == 2
     assert summary["completed"] == TRIALS and summary["failed"] == 0
     rows = list(csv.DictReader((out / "history.csv").open()))
     assert sorted(int(r["number"]) for r in rows) == list(range(TRIALS))
