@@ -170,31 +170,42 @@ def telemetry(t: float) -> dict:
 # -- telemetry and status --------------------------------------------------------------------
 
 
+TELEMETRY_HZ = 10.0
+
+
 async def test_telemetry_arrives_rate_limited_and_strict_json(tmp_path, broker) -> None:
-    path = write_fleet(tmp_path, broker, telemetry_hz=10)
-    async with watching(broker, "quadfleet/bus/L1/telemetry") as w, bus_for(path) as bus:
+    """The rate is judged over the time this test measured, not a nominal window: a starved
+    box stretches the window (fewer offers, later sends) and the bounds stretch with it."""
+    path = write_fleet(tmp_path, broker, telemetry_hz=TELEMETRY_HZ)
+    topic = "quadfleet/bus/L1/telemetry"
+    async with watching(broker, topic) as w, bus_for(path) as bus:
         assert await until(lambda: bus.connected)
-        t0 = time.monotonic()
-        k = 0
-        while time.monotonic() - t0 < 1.5:  # the control loop offers 100 Hz
+        k, t0 = 0, time.monotonic()
+        # Offer at up to 200 Hz until at least 1.5 s have passed and three times what the limit
+        # allows was offered (so a publisher that sends every offer cannot pass the upper bound).
+        while (elapsed := time.monotonic() - t0) < 1.5 or k < 3 * (TELEMETRY_HZ * elapsed + 2):
+            assert elapsed < 60.0, f"only {k} offers in {elapsed:.1f} s: box too starved"
             assert await bus.publish_telemetry(telemetry(k * 0.01))
             k += 1
-            await asyncio.sleep(0.01)
-        await asyncio.sleep(0.3)
-        got = []
-        queue = w.queue("quadfleet/bus/L1/telemetry")
-        while not queue.empty():
-            got.append(queue.get_nowait())
-    assert 5 <= len(got) <= 17  # 10 Hz for 1.5 s, keep-latest
+            await asyncio.sleep(0.005)
+        offered_s = time.monotonic() - t0
+        queue = w.queue(topic)
+        drained = lambda: bus.stats().telemetry_published + bus.stats().telemetry_replaced == k  # noqa: E731
+        assert await until(lambda: drained() and queue.qsize() >= bus.stats().telemetry_published)
+        span_s = time.monotonic() - t0  # the first and the last send both lie inside it
+        got = [queue.get_nowait() for _ in range(queue.qsize())]
+    # Sends are at least a period apart (the limiter's own clock is this one): n <= hz span + 1.
+    assert len(got) <= TELEMETRY_HZ * span_s + 2, (len(got), span_s, k)
+    # A working publisher starved to a quarter of its rate still meets this; one that stops after
+    # its first send, or only sends when woken, does not.
+    assert len(got) >= max(3, 0.25 * TELEMETRY_HZ * offered_s), (len(got), offered_s, k)
     body = json.loads(got[-1].payload, parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert body["vehicle"] == "L1" and body["fleet"] == "bus" and body["mode"] == "formation"
     assert body["sigma"] == [0.1, None, 0.0, 0.0]
-    assert body["t"] > 1.0  # the newest, not a backlog
+    assert body["t"] == (k - 1) * 0.01  # keep-latest: the last offer is sent, not a backlog
     seqs = [json.loads(m.payload)["seq"] for m in got]
-    assert seqs == sorted(seqs)
-    stats = bus.stats()
-    assert stats.telemetry_published == len(got)
-    assert stats.telemetry_replaced + stats.telemetry_published in (k - 1, k)  # one may be pending
+    assert seqs == sorted(seqs) and seqs[-1] == k
+    assert bus.stats().telemetry_published == len(got)
 
 
 async def test_invalid_telemetry_is_refused_without_raising(tmp_path, broker) -> None:
