@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from proc_cpu import process_cpu_s  # tools/ is on sys.path when this runs as a script
+
 
 def _companion(pid: str) -> tuple[str, float] | None:
     """(fleet file:vehicle, CPU seconds) of a companion process, else None."""
@@ -22,8 +24,7 @@ def _companion(pid: str) -> tuple[str, float] | None:
             return None
         config = argv[argv.index(b"--config") + 1].decode().rsplit("/", 1)[-1]
         label = f"{config}:{argv[argv.index(b'--vehicle') + 1].decode()}"
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return label, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return label, process_cpu_s(pid)
     except (OSError, ValueError, IndexError):
         return None
 

@@ -24,16 +24,11 @@ from sitl_bridge.bridge.harness import BridgeProcess
 from tests.bench.machine import describe
 from tests.conftest import REPO
 from tests.integration.test_bridge_support import write_fleet
+from tools.proc_cpu import process_cpu_s
 
 SECONDS = float(os.environ.get("BENCH_BRIDGE_SECONDS", "10"))
 FLEETS = (8, 32, 64)
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 NOMINAL = sum(ONBOARD_RATES_HZ.values())
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
 
 
 def _listen(fleet, seconds: float, parsed=(0, -1)):
@@ -68,9 +63,9 @@ def _realtime(tmp: Path, n: int) -> None:
     out = tmp / f"rt{n}"
     with BridgeProcess(["--config", str(fleet.path), "--realtime", "--out", str(out)], REPO) as p:
         time.sleep(2.0)
-        cpu0, wall0 = _cpu_s(p.pid), time.monotonic()
+        cpu0, wall0 = process_cpu_s(p.pid), time.monotonic()
         counts, kinds = _listen(fleet, SECONDS)
-        cpu = (_cpu_s(p.pid) - cpu0) / (time.monotonic() - wall0)
+        cpu = (process_cpu_s(p.pid) - cpu0) / (time.monotonic() - wall0)
         p.stop()
     stats = json.loads((out / "bridge_stats.json").read_text())
     sent = [v["counters"].get("tx_messages", 0) for v in stats["vehicles"].values()]

@@ -34,6 +34,8 @@ from sitl_bridge.fleet.generator import generate
 from tests.bench.machine import describe
 from tests.fixtures.browser import ViewServer, browser
 from tests.fixtures.mosquitto import Mosquitto
+from tools.proc_cpu import cpu_seconds
+from tools.proc_cpu import stat as proc_stat
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -156,10 +158,8 @@ def test_display_lag_32_vehicles_at_10_hz(tmp_path: Path) -> None:
 
 def _stat(pid: int) -> tuple[str, int, float]:
     """(command name, parent pid, user + system CPU seconds) of a process (/proc/PID/stat)."""
-    text = Path(f"/proc/{pid}/stat").read_text()
-    name = text[text.index("(") + 1 : text.rindex(")")]
-    fields = text.rsplit(")", 1)[1].split()
-    return name, int(fields[1]), (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    name, fields = proc_stat(pid)
+    return name, int(fields[1]), cpu_seconds(fields)
 
 
 def _cpu_s(pid: int) -> float:

@@ -23,9 +23,10 @@ from companion.recorder import read_flight_log
 from sitl_bridge.fleet.sitl import SitlOptions, SitlRun, run_processes, start_run
 from sitl_bridge.fleet.sitl.watch import latest_time as _latest_time
 from sitl_bridge.toml_write import dumps
+from tools.proc_cpu import cpu_seconds
+from tools.proc_cpu import stat as proc_stat
 
 PORT_RANGE = (25000, 29999)
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def fleet_file(source_text: str, path: Path, base: int, duration_s: float, sitl: dict) -> Path:
@@ -103,7 +104,7 @@ class Flight:
 def _proc(pid: int) -> tuple[float, int, int] | None:
     """(CPU s, VmRSS kB, VmHWM kB) of a live process, None once it is gone or a zombie."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        _name, stat = proc_stat(pid)
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
@@ -114,7 +115,7 @@ def _proc(pid: int) -> tuple[float, int, int] | None:
             kb[key] = int(value.split()[0])
     if len(kb) < 2:
         return None
-    return (int(stat[11]) + int(stat[12])) / CLK_TCK, kb["VmRSS"], kb["VmHWM"]
+    return cpu_seconds(stat), kb["VmRSS"], kb["VmHWM"]
 
 
 def fly(config: Path, out: Path, *, lockstep: bool, every_s: float = 0.5, **opts) -> Flight:
