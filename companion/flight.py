@@ -247,6 +247,7 @@ class FlightDirector(Preflight, StartSequence):
                 and self.ap.telemetry.landed
             ):
                 self._enter(FlightPhase.DONE, "landed and disarmed")
+                await self.pacer.pause()  # one more tick broadcasts DONE: no one waits for us
                 return self.phase
             if self._pending is not None:
                 (action, reply), self._pending = self._pending, None

@@ -34,6 +34,7 @@ from companion.control.step import ControlStep, StepResult, last_line
 from companion.flight import FlightDirector, FlightPhase
 from companion.health import HealthVerdict, LoopHealth, brake, health_columns, no_climb
 from companion.link.px4 import OwnState, Px4Autopilot, Px4Mode
+from companion.link.telemetry import Telemetry
 from companion.mesh import HealthFlags, MeshNode, VehicleState
 from companion.mesh.degradation import DegradationAction, DegradationDecision, DegradationPolicy
 from companion.recorder import FlightRecorder, StepRecord
@@ -47,7 +48,9 @@ _ARMED, _OFFBOARD, _LANDED, _FAILSAFE = (
 _MISSION_ACTIVE, _HOLDING, _LANDING = (
     int(HealthFlags[n]) for n in ("MISSION_ACTIVE", "HOLDING", "LANDING")
 )
-_LOST_LEADER = int(HealthFlags.LOST_LEADER)
+_LOST_LEADER, _DONE = int(HealthFlags.LOST_LEADER), int(HealthFlags.DONE)
+_ENDING = (FlightPhase.LANDING, FlightPhase.AUTOPILOT, FlightPhase.DONE)
+"""Phases from which landed and disarmed means the flight is over (companion/flight.py)."""
 
 
 @dataclass
@@ -247,7 +250,7 @@ class ControlLoop:
         """The own state to the mesh: a start announcement before t = 0 (``start = "fleet"``),
         then the state and the command sent, every tick."""
         if self.mesh is not None and stage is not None:  # start = "fleet", before t = 0
-            flags = self._flags(phase, decision) | stage[0]
+            flags = health_flags(self.ap.telemetry, phase, decision) | stage[0]
             state = VehicleState(
                 stage[1], own.position, own.velocity, own.yaw, own.yaw_rate, flags=flags
             )
@@ -261,7 +264,7 @@ class ControlLoop:
                     own.yaw,
                     own.yaw_rate,
                     tuple(command),
-                    self._flags(phase, decision, healthy),
+                    health_flags(self.ap.telemetry, phase, decision, healthy),
                 )
             )
 
@@ -367,29 +370,6 @@ class ControlLoop:
             self.stats.safety_interventions += int(result.safety.intervened[0])
             self.stats.safety_fallbacks += int(result.safety.infeasible[0])
 
-    def _flags(
-        self, phase: FlightPhase, decision: DegradationDecision | None, healthy: bool = True
-    ) -> HealthFlags:
-        t = self.ap.telemetry
-        bits = 0  # plain ints: each IntFlag | builds a new member
-        if t.armed:
-            bits |= _ARMED
-        if t.mode is Px4Mode.OFFBOARD:
-            bits |= _OFFBOARD
-        if t.landed:
-            bits |= _LANDED
-        if t.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
-            bits |= _FAILSAFE
-        if phase is FlightPhase.FLYING and healthy:
-            bits |= _MISSION_ACTIVE
-        if phase is FlightPhase.HOLDING or not healthy:
-            bits |= _HOLDING
-        if phase is FlightPhase.LANDING:
-            bits |= _LANDING
-        if decision is not None and decision.action is not DegradationAction.NOMINAL:
-            bits |= _LOST_LEADER
-        return HealthFlags(bits)
-
     def _record(self, step: LoopStep) -> None:
         own = step.own
         degradation = "" if step.degradation is None else step.degradation.action.value
@@ -439,3 +419,29 @@ async def await_tick(
     if own is not None:
         return own, max(0.0, now - max(opens, own.received_monotonic)), True
     return ap.state, max(0.0, now - closes), False
+
+
+def health_flags(
+    t: Telemetry, phase: FlightPhase, decision: DegradationDecision | None, healthy: bool = True
+) -> HealthFlags:
+    """The mode and health bits this vehicle broadcasts, from its autopilot's telemetry."""
+    bits = 0  # plain ints: each IntFlag | builds a new member
+    if t.armed:
+        bits |= _ARMED
+    if t.mode is Px4Mode.OFFBOARD:
+        bits |= _OFFBOARD
+    if t.landed:
+        bits |= _LANDED
+    if t.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
+        bits |= _FAILSAFE
+    if phase is FlightPhase.FLYING and healthy:
+        bits |= _MISSION_ACTIVE
+    if phase is FlightPhase.HOLDING or not healthy:
+        bits |= _HOLDING
+    if phase is FlightPhase.LANDING:
+        bits |= _LANDING
+    if phase in _ENDING and t.landed and not t.armed:  # the director's condition for DONE
+        bits |= _DONE
+    if decision is not None and decision.action is not DegradationAction.NOMINAL:
+        bits |= _LOST_LEADER
+    return HealthFlags(bits)

@@ -20,6 +20,7 @@ from companion.mesh.packet import HealthFlags, MeshPacket, VehicleState
 from companion.mesh.replay import ReplayWindow
 
 STAMP_EPS = 1e-9  # stamps are computed the same way on both ends; this only absorbs rounding
+_DONE = int(HealthFlags.DONE)
 
 
 class NeighbourStatus(StrEnum):
@@ -193,10 +194,13 @@ class NeighbourTable:
         return frozenset(p.id for p in self.others if p.status is NeighbourStatus.LOST)
 
     def behind(self, stamp: float) -> tuple[str, ...]:
-        """Vehicles not lost whose latest state is older than ``stamp``."""
+        """Vehicles not lost whose latest state is older than ``stamp``; one that said it is
+        done (``HealthFlags.DONE``) is not awaited: it is about to exit, not late."""
         out = []
         for peer in self.others:
             if peer.status is NeighbourStatus.LOST:
+                continue
+            if peer.last is not None and int(peer.last.flags) & _DONE:
                 continue
             if peer.last is None or peer.last.mission_time < stamp - STAMP_EPS:
                 out.append(peer.id)

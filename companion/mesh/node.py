@@ -293,15 +293,18 @@ class MeshNode:
     # -- lockstep ----------------------------------------------------------------------------
 
     def behind(self, stamp: float) -> tuple[str, ...]:
-        """Vehicles not lost whose latest state is older than ``stamp`` (what wait_for awaits)."""
+        """Vehicles not lost nor done whose latest state is older than ``stamp`` (what
+        wait_for awaits)."""
         return self._table.behind(stamp)
 
     async def wait_for(self, stamp: float, timeout: float) -> bool:
         """Wait until every vehicle not lost has sent a state stamped >= ``stamp``.
 
         Pending vehicles (not heard yet, still within ``timeout_s`` of the start) are waited
-        for; lost ones are not. Returns False when ``timeout`` (wall seconds) passed first or the
-        node closed; the caller then computes with what it has (docs/lockstep.md).
+        for; lost ones are not, nor ones whose latest state says they are done
+        (``HealthFlags.DONE``: landed, disarmed and exiting). Returns False when ``timeout``
+        (wall seconds) passed first or the node closed; the caller then computes with what it
+        has (docs/lockstep.md).
         """
         self._update_losses()
         if not self.behind(stamp):

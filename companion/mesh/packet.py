@@ -71,6 +71,9 @@ class HealthFlags(IntFlag):
     PRIMED = 1 << 10
     """Before the start: the sender is armed and ``mission_time`` carries the fleet time (Unix
     s) it armed; the fleet starts at the latest of these plus ``[link] start_lead_s``."""
+    DONE = 1 << 11
+    """The sender's flight is over: landed and disarmed after its landing or a hand-over to the
+    autopilot, it will not fly again and exits. Lockstep neighbours stop waiting for it."""
 
 
 STAGE_FLAGS = HealthFlags.READY | HealthFlags.PRIMED

@@ -414,6 +414,34 @@ async def test_wait_for_returns_when_every_vehicle_not_lost_has_the_stamp() -> N
         assert f1.lost == frozenset({"L2"})
 
 
+async def test_a_vehicle_that_said_it_is_done_is_not_waited_for() -> None:
+    """End of a lockstep run: a companion landed, disarmed and exiting sends DONE with its last
+    states; its neighbours then stop waiting for it at once instead of 50 ms a tick until it is
+    declared lost. Landed alone (on the ground before the start, or not yet disarmed) is waited
+    for as before."""
+    config = mesh_fleet(2, 1, timeout_s=0.5, stale_after_s=0.25)
+    clock = ManualClock(0.0)
+    async with running(config, clock) as nodes:
+        f1, l1, l2 = nodes["F1"], nodes["L1"], nodes["L2"]
+        landed = HealthFlags.LANDED | HealthFlags.LANDING
+        clock.t = 0.02
+        l1.send(state(0.02))
+        l2.send(state(0.02, flags=landed))
+        assert await f1.wait_for(0.02, 2.0)
+        clock.t = 0.04
+        l1.send(state(0.04))
+        assert await until(lambda: f1.latest("L1").mission_time == 0.04)
+        assert f1.behind(0.04) == ("L2",)  # landed, not done: still awaited
+        assert await f1.wait_for(0.04, 0.1) is False
+        l2.send(state(0.04, flags=landed | HealthFlags.DONE))
+        assert await until(lambda: f1.latest("L2").mission_time == 0.04)
+        clock.t = 0.06  # L2 has exited: only L1 sends
+        l1.send(state(0.06))
+        assert await until(lambda: f1.latest("L1").mission_time == 0.06)
+        assert f1.behind(0.06) == () and await f1.wait_for(0.06, 5.0) is True
+        assert f1.lost == frozenset()  # not waited for, and not (yet) lost either
+
+
 # -- multicast -------------------------------------------------------------------------------
 
 
