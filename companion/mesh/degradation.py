@@ -157,10 +157,7 @@ class DegradationPolicy:
         )
         if bad and self._safe is None and own is not None:
             self._safe = _xi(own)
-        late_only = not self._heard.intersection(unusable)  # none of them was ever heard
-        if not late_only:
-            self._first_wait = False  # a leader heard before is unusable now: lost, not late
-        self._heard.update(d for d in self.dependencies if usable[d])
+        late_only = self._note_heard(unusable, usable)
         if self._action is DegradationAction.NOMINAL:
             if not bad:
                 if desired is not None:
@@ -199,6 +196,15 @@ class DegradationPolicy:
                 return self._decision(bad)
             self._reason = "holding: dependencies back, resuming soon"
         return self._decision(bad)
+
+    def _note_heard(self, unusable: list[int], usable) -> bool:
+        """Remember who was ever usable; True when none of ``unusable`` ever was (late, not
+        lost). A leader heard before and unusable now ends a first-state wait."""
+        late_only = not self._heard.intersection(unusable)
+        if not late_only:
+            self._first_wait = False
+        self._heard.update(d for d in self.dependencies if usable[d])
+        return late_only
 
     def _enter(self, action: DegradationAction, t: float, reason: str) -> None:
         self._action, self._since, self._reason = action, t, reason

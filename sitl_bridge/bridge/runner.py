@@ -126,11 +126,7 @@ async def serve(spec: RunSpec, ready=None) -> dict:
             gate = LockstepGate(
                 bridge, s.lockstep_timeout_s, s.lockstep_start_timeout_s, s.lockstep_resend_s
             )
-        if spec.mission_zero == STDIN:
-            bridge.wait_for_mission_zero()
-        else:  # logged either way: where the wind's schedule starts
-            zero = bridge.mission_zero_s if spec.mission_zero is None else spec.mission_zero
-            bridge.set_mission_zero(float(zero))  # type: ignore[arg-type]
+        _start_mission_clock(bridge, spec)
         bridge.record_initial()
         if ready is not None:
             ready(bridge)
@@ -166,6 +162,15 @@ async def serve(spec: RunSpec, ready=None) -> dict:
         if truth is not None:
             truth.close()
     return _final_stats(bridge, spec, time.monotonic() - started, cpu0, extra())
+
+
+def _start_mission_clock(bridge: Bridge, spec: RunSpec) -> None:
+    """Where the wind's schedule starts: told later on stdin, or known now (logged)."""
+    if spec.mission_zero == STDIN:
+        bridge.wait_for_mission_zero()
+        return
+    zero = bridge.mission_zero_s if spec.mission_zero is None else spec.mission_zero
+    bridge.set_mission_zero(float(zero))  # type: ignore[arg-type]
 
 
 def _truth_writer(spec: RunSpec) -> TruthWriter | None:
