@@ -418,12 +418,13 @@ def test_wind_switches_on_at_its_start_time():
         },
         "vehicles": [{"id": "V1", "role": "leader", "initial": [0.0, 0.0, 1.0]}],
         "wind": {"model": "von_karman", "start_s": 1.0, "mean_speed_m_s": 2.0},
+        "link": {"start_at_s": 0.5},  # mission time 0 at bridge time 0.5: the wind at 1.5
     }
     config = parse_fleet_config(data)
     bridge = Bridge(config, load_simulation_config(config), config.vehicles, ClockMode.REALTIME)
     winds = []
-    for _ in range(200):
+    while bridge.now < 2.0:
         bridge.step(emit=False)
         winds.append((bridge.now, float(np.linalg.norm(bridge.wind[0]))))
-    assert all(w == 0.0 for t, w in winds if t <= 1.0)
-    assert all(w > 0.5 for t, w in winds if t > 1.05)
+    assert all(w == 0.0 for t, w in winds if t <= 1.5)  # start_s is mission time
+    assert all(w > 0.5 for t, w in winds if t > 1.55)

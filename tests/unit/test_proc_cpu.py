@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from tests.conftest import REPO
 from tools.proc_cpu import process_cpu_s, stat
@@ -48,6 +49,10 @@ def test_companion_cpu_reads_a_companion_through_it(monkeypatch):
         stdin=subprocess.PIPE,
     )
     try:
+        deadline = time.monotonic() + 10.0  # until it has exec'd (a fork shows the parent's argv)
+        while b"companion.cli" not in Path(f"/proc/{child.pid}/cmdline").read_bytes():
+            assert time.monotonic() < deadline, "the child never exec'd"
+            time.sleep(0.01)
         label, cpu = tool._companion(str(child.pid))
         assert label == "a.toml:L1" and cpu >= 0.0
         assert tool._companion(str(os.getpid())) is None  # not a companion
