@@ -44,6 +44,16 @@ class SimSection:
     """Standard deviation of white position noise added to what controllers see (0 = truth)."""
     seed: int = 0
     """Seed for everything random in a run that ``[wind]`` does not seed itself."""
+    mesh_loss: float = 0.0
+    """Probability that one tick's packet of a vehicle is lost to one receiver (independently
+    per sender, receiver and tick): each vehicle's safety filter then hears its own view, the
+    older state of a lost packet aged. 0 with no ``silent_vehicle``: every packet arrives."""
+    silent_vehicle: str = ""
+    """Id of a vehicle whose companion dies at ``silent_from_s`` ("" = none): it sends nothing
+    more, its autopilot flies the last setpoint for ``[link] offboard_loss_timeout_s``, then the
+    ``[link] offboard_loss_action`` failsafe (``sitl_bridge.fleet.silent``)."""
+    silent_from_s: float = 0.0
+    """Mission time the ``silent_vehicle``'s companion dies, s."""
 
 
 @dataclass(frozen=True)
@@ -179,7 +189,7 @@ class SimulationConfig:
 
 def load_simulation_config(config: FleetConfig) -> SimulationConfig:
     tables = config.subsystem_tables
-    sim = _sim(TableReader(tables.get("sim", {}), "sim"))
+    sim = _sim(TableReader(tables.get("sim", {}), "sim"), config)
     return SimulationConfig(
         sim,
         _wind(TableReader(tables.get("wind", {}), "wind")),
@@ -188,7 +198,7 @@ def load_simulation_config(config: FleetConfig) -> SimulationConfig:
     )
 
 
-def _sim(r: TableReader) -> SimSection:
+def _sim(r: TableReader, config: FleetConfig) -> SimSection:
     d = SimSection()
     plant = PlantKind(r.string("plant", d.plant.value, choices=[p.value for p in PlantKind]))
     physics = r.number("physics_hz", d.physics_hz, minimum=200.0, maximum=5000.0)
@@ -200,6 +210,11 @@ def _sim(r: TableReader) -> SimSection:
         airborne_altitude_m=r.number("airborne_altitude_m", d.airborne_altitude_m, positive=True),
         state_noise_m=r.number("state_noise_m", d.state_noise_m, non_negative=True),
         seed=r.integer("seed", d.seed, minimum=0),
+        mesh_loss=r.number("mesh_loss", d.mesh_loss, non_negative=True, maximum=0.99),
+        silent_vehicle=r.string(
+            "silent_vehicle", d.silent_vehicle, choices=["", *config.ids], non_empty=False
+        ),
+        silent_from_s=r.number("silent_from_s", d.silent_from_s, non_negative=True),
     )
     r.done()
     return out

@@ -4,7 +4,9 @@ No sockets and no clocks: each 1/rate_hz step reads the plant, runs the *same*
 :class:`FormationContainmentController` the companions run, passes its accelerations through the
 *same* :class:`SafetyFilter` (unless ``[safety] filter = "off"``), samples the wind and advances
 the plant. Followers see the leaders' last commands as their broadcast accelerations, one control
-step old, as they would over the mesh; what is broadcast is the filtered command.
+step old, as they would over the mesh; what is broadcast is the filtered command. The filters
+hear states one tick old (:mod:`sitl_bridge.fleet.hearing`), over a lossy mesh with
+``[sim] mesh_loss``; ``[sim] silent_vehicle`` kills one companion (:mod:`sitl_bridge.fleet.silent`).
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ from companion.control.safety import FilterKind, SafetyFilter
 from companion.control.step import ControlStep, StepResult
 from companion.safety_settings import parse_safety_section
 from sitl_bridge.config import PlantKind, SimulationConfig
+from sitl_bridge.fleet.hearing import CompanionViews, SharedView
 from sitl_bridge.fleet.record import FlightRecord
+from sitl_bridge.fleet.silent import dead_companion
 from sitl_bridge.vehicle.contract import Plant
 from sitl_bridge.world import build_plant, build_wind
 
@@ -115,17 +119,20 @@ def simulate(
     )
     state, broadcast = FleetState.zeros(n), np.zeros((n, 4))
     plant.armed = np.ones(n, dtype=bool)
-    heard = _Heard(n, dt, enabled=safety is not None)
+    dead = dead_companion(config, sim, plant_kind)
+    heard = _hearing(config, sim, pipeline, dead, dt)
+    home = np.array([v.initial[:3] for v in config.vehicles])
 
     wall_start = time.perf_counter()
     for k in range(steps + 1):
         t = k * dt
         _gather(state, plant, broadcast, rng, sim.sim.state_noise_m)
         out = pipeline.law(t, state, dt)
-        heard.before(state, broadcast)
-        step = pipeline.command(t, out, heard.state, heard.ages)
+        step = heard.command(t, out, state, broadcast)
+        if dead is not None:
+            dead.silence(t, broadcast, step.command)
         broadcast[...] = step.command
-        heard.after(state)
+        heard.after(t, state, step.command)
         air = wind.sample(t, plant.position, plant.velocity)
         if k % record_every == 0:
             _record(record, t, plant, step, air)
@@ -135,6 +142,8 @@ def simulate(
             break
         plant.setpoint.acceleration = _setpoint(step.acceleration, plant.velocity, section)
         plant.setpoint.yaw_rate = out.yaw_rate
+        if dead is not None:
+            dead.fly(t, plant, dt, home[dead.index])
         plant.step(dt, air)
     wall = time.perf_counter() - wall_start
     return SimResult(
@@ -148,39 +157,25 @@ def simulate(
     )
 
 
+def _hearing(config, sim: SimulationConfig, pipeline: ControlStep, dead, dt: float):
+    """The filters' view: shared and one tick old, or one per vehicle (``[sim] mesh_loss``,
+    ``silent_vehicle``; :mod:`sitl_bridge.fleet.hearing`)."""
+    n = len(config.vehicles)
+    if pipeline.safety is None or (sim.sim.mesh_loss == 0.0 and dead is None):
+        return SharedView(pipeline, n, dt)
+    dies = np.full(n, np.inf)
+    if dead is not None:
+        dies[dead.index] = dead.from_s
+    filters = [build_safety_filter(config) for _ in range(n)]
+    rng = np.random.default_rng([sim.sim.seed, 1])  # apart from the state noise's stream
+    return CompanionViews(filters, dt, sim.sim.mesh_loss, rng, dies)
+
+
 def _section(config: FleetConfig, options: RunOptions) -> ControllerSection:
     """``[controller]`` with the run's override of ``collision_avoidance``."""
     if options.collision_avoidance is None:
         return config.controller
     return dataclasses.replace(config.controller, collision_avoidance=options.collision_avoidance)
-
-
-class _Heard:
-    """What a companion hears, for the filter: every state one control step old, aged dt.
-
-    The mesh delivers the previous tick's packets; with fresh states the filter would certify
-    less than a real fleet needs and the sim would flatter it (docs/safety.md). On the first
-    step it hears the first states. Without a filter nothing is kept.
-    """
-
-    def __init__(self, n: int, dt: float, *, enabled: bool) -> None:
-        self.state = FleetState.zeros(n)
-        self.ages = np.full(n, dt)
-        self._enabled = enabled
-        self._first = True
-
-    def before(self, state: FleetState, broadcast: np.ndarray) -> None:
-        """Ready for this step's filter: last step's states with last step's broadcasts."""
-        if self._enabled:
-            if self._first:
-                self.state.assign(state)
-                self._first = False
-            self.state.acceleration[...] = broadcast
-
-    def after(self, state: FleetState) -> None:
-        """This step's states become what the next step hears."""
-        if self._enabled:
-            self.state.assign(state)
 
 
 def _gather(state: FleetState, plant: Plant, broadcast: np.ndarray, rng, noise: float) -> None:
