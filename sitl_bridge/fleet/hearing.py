@@ -6,7 +6,8 @@ its own filter on what it heard, as a lockstep companion does (:class:`Companion
 vehicle's packet of one tick (its state and the command it sent) reaches each other vehicle with
 probability 1 - ``mesh_loss``, independently; a lost packet leaves the older state, aged; a dead
 companion sends nothing, so its state ages until the filters call it silent (docs/safety.md,
-section 5). With no loss and nobody dead the two are the same run bit for bit.
+section 5). With no loss and nobody dead the two fly the same run (to the QP solver's last bit,
+which differs between its call shapes).
 """
 
 from __future__ import annotations

@@ -34,9 +34,17 @@ class DeadCompanion:
     """The silent vehicle's autopilot: the last setpoint, then the failsafe's."""
 
     def __init__(
-        self, index: int, from_s: float, timeout_s: float, mode: NavState, nav: Navigator
+        self,
+        index: int,
+        from_s: float,
+        timeout_s: float,
+        mode: NavState,
+        nav: Navigator,
+        home: np.ndarray,
     ) -> None:
         self.index = index
+        self.home = np.asarray(home, dtype=float)
+        """Where Return flies to: the vehicle's start."""
         self.from_s = from_s
         """Mission time the companion dies (its last setpoint is the tick before)."""
         self.timeout_s = timeout_s
@@ -55,7 +63,7 @@ class DeadCompanion:
         if self.dead(t):
             command[self.index] = broadcast[self.index]
 
-    def fly(self, t: float, plant, dt: float, home: np.ndarray) -> None:
+    def fly(self, t: float, plant, dt: float) -> None:
         """Overwrite its setpoint row after the live vehicles' were written for this tick."""
         i, sp = self.index, plant.setpoint
         if not self.dead(t):
@@ -69,7 +77,7 @@ class DeadCompanion:
         if not self._failsafe:
             self._failsafe = True
             self.navigator.enter(
-                self.mode, plant.position[i], plant.velocity[i], float(plant.yaw[i]), home
+                self.mode, plant.position[i], plant.velocity[i], float(plant.yaw[i]), self.home
             )
         row = self.navigator.setpoint(np.array(plant.position[i]), dt)
         sp.position[i], sp.velocity[i], sp.acceleration[i] = row[0:3], row[3:6], row[6:9]
@@ -98,4 +106,5 @@ def dead_companion(
     params = ParamStore(param_specs(airframe(sim)), sim.sitl.params)
     timeout = link.offboard_loss_timeout_s or PX4_COM_OF_LOSS_T_S
     index = config.ids.index(vid)
-    return DeadCompanion(index, sim.sim.silent_from_s, timeout, mode, Navigator(params))
+    home = config.vehicles[index].initial[:3]
+    return DeadCompanion(index, sim.sim.silent_from_s, timeout, mode, Navigator(params), home)

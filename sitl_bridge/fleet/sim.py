@@ -121,7 +121,6 @@ def simulate(
     plant.armed = np.ones(n, dtype=bool)
     dead = dead_companion(config, sim, plant_kind)
     heard = _hearing(config, sim, pipeline, dead, dt)
-    home = np.array([v.initial[:3] for v in config.vehicles])
 
     wall_start = time.perf_counter()
     for k in range(steps + 1):
@@ -140,10 +139,7 @@ def simulate(
                 progress(t, duration)
         if k == steps:
             break
-        plant.setpoint.acceleration = _setpoint(step.acceleration, plant.velocity, section)
-        plant.setpoint.yaw_rate = out.yaw_rate
-        if dead is not None:
-            dead.fly(t, plant, dt, home[dead.index])
+        _deliver(plant, step, section, dead, t, dt)
         plant.step(dt, air)
     wall = time.perf_counter() - wall_start
     return SimResult(
@@ -155,6 +151,14 @@ def simulate(
         section.collision_avoidance,
         FilterKind.OFF if safety is None else FilterKind.CBF,
     )
+
+
+def _deliver(plant: Plant, step: StepResult, section, dead, t: float, dt: float) -> None:
+    """This tick's setpoints; a dead companion's autopilot flies its own (``fleet/silent.py``)."""
+    plant.setpoint.acceleration = _setpoint(step.acceleration, plant.velocity, section)
+    plant.setpoint.yaw_rate = step.yaw_rate
+    if dead is not None:
+        dead.fly(t, plant, dt)
 
 
 def _hearing(config, sim: SimulationConfig, pipeline: ControlStep, dead, dt: float):
