@@ -39,7 +39,7 @@ from companion.flight import (
     FrameMismatch,
     TakeoverRefused,
 )
-from companion.health import HEALTH_COLUMNS, LoopHealth, health_telemetry
+from companion.health import HEALTH_COLUMNS, LoopHealth, freeze_startup_heap, health_telemetry
 from companion.link.connection import MavlinkConnection
 from companion.link.handshake import schedules
 from companion.link.px4 import Px4Autopilot
@@ -224,6 +224,7 @@ class Companion:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 running.add_signal_handler(sig, stop.set)
+        log.info("gc: %d start-up objects frozen", freeze_startup_heap())
         result = EXIT_OK
         try:
             async with asyncio.TaskGroup() as tg:

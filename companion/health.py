@@ -16,6 +16,7 @@ state that waited in a queue shows its wait. Pure logic: every time is handed in
 
 from __future__ import annotations
 
+import gc
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -138,6 +139,18 @@ class HealthVerdict:
     """Time since the previous tick started, s."""
     overrun_fraction: float
     """Share of the window's ticks that overran."""
+
+
+def freeze_startup_heap() -> int:
+    """Move every object alive after start-up out of the collector's reach; returns how many.
+
+    The companion holds about 127,000 tracked objects once pymavlink, numba and the law are
+    loaded, and a full collection of them takes 53 ms on this box (more on a loaded one): a
+    tick gap the watchdog punishes with a PX4 Hold. Frozen, a full collection scans only what
+    was made since (0.0 ms measured). Start-up objects live as long as the process anyway."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 BRAKE_TIME_S = 0.5

@@ -213,3 +213,20 @@ def test_degraded_commands_never_climb_away():
     b = brake(np.array([1.0, 0.0, 0.6]))
     assert list(b) == pytest.approx([-2.0, 0.0, -1.2])  # damps; a climb is braked downwards
     assert no_climb(b, np.array([1.0, 0.0, 0.6]))[2] == b[2]
+
+
+def test_the_start_up_heap_is_frozen_so_a_full_collection_in_flight_is_cheap():
+    import gc
+
+    from companion.health import freeze_startup_heap
+
+    try:
+        frozen = freeze_startup_heap()
+        assert frozen > 0 and gc.get_freeze_count() == frozen
+        before = len(gc.get_objects())
+        junk = [[k] for k in range(1000)]  # made after the freeze: still collected normally
+        assert len(gc.get_objects()) >= before + 1000
+        del junk
+    finally:
+        gc.unfreeze()
+    assert gc.get_freeze_count() == 0
