@@ -7,6 +7,7 @@ its sockets and flushes its files), waits, and kills only if it must.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -101,6 +102,9 @@ class BridgeProcess:
                 proc.wait(5)
         if self._reader is not None:
             self._reader.join(2)
+        if proc.stdin is not None and not proc.stdin.closed:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()  # the control pipe of --mission-zero stdin: no fd left behind
         return proc.returncode
 
     def close(self) -> None:
